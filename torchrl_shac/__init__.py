@@ -1,0 +1,9 @@
+"""torchrl_shac: first-order policy optimisation through differentiable Warp physics, for TorchRL.
+
+Subpackages: :mod:`torchrl_shac.envs` (differentiable Warp envs), :mod:`torchrl_shac.objectives`
+(the SHAC loss), :mod:`torchrl_shac.optim` (SAM / ASAM), :mod:`torchrl_shac.transforms` (action noise,
+physics variation), :mod:`torchrl_shac.trainers` (SHAC and SHAC-ASAM training) and
+:mod:`torchrl_shac.evaluation` (robustness sweeps).
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,82 @@
+"""The autograd bridge between PyTorch and a Warp simulation step.
+
+One call of :class:`WarpStepFunction` advances every world of a :class:`~torchrl_shac.envs.WarpEnv`
+by one control step. Forward converts the incoming tensors to Warp arrays (zero-copy), runs the
+env's ``_simulate`` hook on a ``wp.Tape`` and returns the next simulator state as fresh tensors.
+Backward seeds the adjoints of those outputs, replays the tape backwards and hands the adjoints of
+the action, the incoming state and the physics parameters back to autograd.
+
+Worlds are independent, so a world whose forward state or backward adjoint is not finite is
+isolated: its input gradients are zeroed (and counted) so that no NaN reaches a shared policy.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import torch
+import warp as wp
+
+if TYPE_CHECKING:  # pragma: no cover
+    from torchrl_shac.envs.base import WarpEnv
+
+
+def to_warp(t: torch.Tensor, requires_grad: bool) -> wp.array:
+    """Zero-copy flat float32 Warp view of a tensor (detached; contiguous copy if needed)."""
+    return wp.from_torch(t.detach().contiguous().reshape(-1), requires_grad=requires_grad)
+
+
+def _world_finite(t: torch.Tensor) -> torch.Tensor:
+    return torch.isfinite(t.reshape(t.shape[0], -1)).all(-1)
+
+
+class WarpStepFunction(torch.autograd.Function):
+    """``(action, *state, *params) -> (*next_state)`` through the env's Warp kernels.
+
+    The positional layout is given by ``env.state_keys`` (inputs and outputs) followed by
+    ``env.param_keys`` (inputs only) and ``env.aux_keys`` (outputs only). ``ctx.nonfinite``
+    marks worlds whose forward produced a non-finite state; their gradients are zero.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, env: WarpEnv, action: torch.Tensor, *tensors: torch.Tensor):
+        n_state = len(env.state_keys)
+        states, params = tensors[:n_state], tensors[n_state:]
+        record = ctx.needs_input_grad is not None and any(ctx.needs_input_grad[1:])
+        outs = env._simulate_tensors(action, states, params, tape_holder=ctx if record else None)
+        ctx.env = env
+        ctx.shapes = [action.shape] + [t.shape for t in tensors]
+        return outs
+
+    @staticmethod
+    def backward(ctx: Any, *grad_outputs: torch.Tensor):
+        tape = getattr(ctx, "tape", None)
+        if tape is None:
+            raise RuntimeError(
+                "WarpStepFunction.backward was called twice or without a recorded tape; "
+                "pass retain_graph=False and re-simulate if you need a second backward."
+            )
+        for arr, g in zip(ctx.out_arrays, grad_outputs):
+            if g is not None:
+                arr.grad.assign(to_warp(g, False))
+        tape.backward()
+        grads = [
+            None if arr is None or arr.grad is None else wp.to_torch(arr.grad).clone().reshape(shape)
+            for arr, shape in zip(ctx.in_arrays, ctx.shapes)
+        ]
+        ctx.tape = None
+        ctx.in_arrays = ctx.out_arrays = None
+        env = ctx.env
+        bad = ctx.nonfinite.clone()
+        for g in grads:
+            if g is not None:
+                bad |= ~_world_finite(g)
+        if bad.any():
+            env._count_nonfinite_grad(int(bad.sum()))
+            keep = ~bad
+            grads = [
+                None if g is None else torch.where(keep.view(-1, *([1] * (g.dim() - 1))), g, torch.zeros_like(g))
+                for g in grads
+            ]
+        ctx.env = None
+        return (None, *grads)

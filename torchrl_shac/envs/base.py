@@ -1,0 +1,449 @@
+"""``WarpEnv``: the TorchRL base of every differentiable Warp environment in this package.
+
+The contract, in one place:
+
+* **Batched.** ``batch_size=[num_envs]`` worlds on one device (``"cpu"`` or ``"cuda:N"``). All
+  physics runs in Warp kernels launched by the subclass hook :meth:`WarpEnv._simulate`.
+* **State in the TensorDict.** Every simulator array lives under ``("state", name)`` as a float32
+  tensor of shape ``[num_envs, dim]``, the physics parameters under ``("params", name)`` with shape
+  ``[num_envs]``, the step counter under ``"step_count"``. Observations are computed from the state
+  (and the last action, where the observation shows it), so any saved TensorDict is a restart point:
+  ``env.rollout(h, policy, tensordict=saved, auto_reset=False)`` re-simulates the same window.
+* **Gradients.** :meth:`_step` calls :class:`~torchrl_shac.envs._bridge.WarpStepFunction`, which
+  records the substeps on a ``wp.Tape`` and, in backward, returns the adjoints of the action, the
+  incoming state and the physics parameters. Observation, reward and termination are computed in
+  torch on the simulator's outputs, so the whole TensorDict of a rollout carries the graph. Under
+  ``torch.no_grad()``, with ``requires_grad=False`` or when no input requires grad, the step takes
+  a tape-free fast path.
+* **Resets.** Full and partial (``"_reset"`` mask) resets sample stochastic initial states from the
+  env's own ``torch.Generator``; worlds that are not reset keep their tensors (and graph). Physics
+  parameters carried in the reset TensorDict are kept; missing ones take the env's current defaults
+  (the nominal values, or those given to :meth:`set_physics_params`).
+* **Non-finite safety.** A world whose state, observation or reward becomes NaN/inf keeps its
+  previous (finite) state, gets reward 0 and ``terminated=True`` (so TorchRL resets it), is flagged
+  in ``("info", "nonfinite")`` and counted in :attr:`num_nonfinite_resets`; its gradients are zeroed
+  so that nothing leaks into other worlds. Worlds whose *backward* adjoints are non-finite are
+  zeroed and counted in :attr:`num_nonfinite_grads`.
+
+Subclasses implement :meth:`_state_layout`, :meth:`_param_defaults`, :meth:`_simulate`,
+:meth:`_sample_initial_state`, :meth:`_compute_observation`, :meth:`_compute_reward` and optionally
+:meth:`_compute_terminated`, :meth:`_aux_layout` and :meth:`_build`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+import warp as wp
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_shac.envs._bridge import WarpStepFunction, to_warp
+
+__all__ = ["WarpEnv"]
+
+_WARP_READY = False
+
+
+def _init_warp() -> None:
+    global _WARP_READY
+    if not _WARP_READY:
+        wp.config.quiet = True
+        wp.init()
+        _WARP_READY = True
+
+
+def _resolve_device(device: torch.device | str | int) -> torch.device:
+    try:
+        dev = torch.device(device)
+    except (TypeError, RuntimeError) as err:
+        raise ValueError(f"device={device!r} is not a valid torch device; use 'cpu' or 'cuda:N'.") from err
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device={device!r} asks for CUDA but torch sees no GPU; use device='cpu'.")
+        dev = torch.device("cuda", torch.cuda.current_device() if dev.index is None else dev.index)
+    elif dev.type != "cpu":
+        raise ValueError(f"device={device!r} is not supported; WarpEnv runs on 'cpu' or 'cuda:N'.")
+    return dev
+
+
+class WarpEnv(EnvBase):
+    """Base class of the batched, differentiable Warp environments.
+
+    Keyword Args:
+        num_envs: number of worlds simulated in parallel (the TensorDict batch size).
+        device: ``"cpu"`` or ``"cuda:N"``; Warp kernels and all tensors live there.
+        requires_grad: if ``False`` the step never records a tape (inference / PPO use).
+        episode_length: steps after which a world is truncated; defaults to the env's own.
+        early_termination: whether the env's termination rule (e.g. a fallen torso) applies.
+        stochastic_init: sample perturbed initial states; ``False`` gives the nominal start pose.
+        seed: seed of the env's ``torch.Generator``; ``None`` draws one from torch's default RNG.
+
+    Attributes:
+        num_nonfinite_resets: worlds reset because their forward state became non-finite.
+        num_nonfinite_grads: world-steps whose backward adjoints were non-finite and zeroed.
+    """
+
+    #: Per-env constants that subclasses set.
+    observation_dim: int = 0
+    action_dim: int = 0
+    default_episode_length: int = 1000
+    frame_dt: float = 1.0 / 60.0
+    substeps: int = 1
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        *,
+        num_envs: int = 1,
+        device: torch.device | str = "cpu",
+        requires_grad: bool = True,
+        episode_length: int | None = None,
+        early_termination: bool = True,
+        stochastic_init: bool = True,
+        seed: int | None = None,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}.")
+        episode_length = self.default_episode_length if episode_length is None else episode_length
+        if isinstance(episode_length, bool) or not isinstance(episode_length, int) or episode_length < 1:
+            raise ValueError(f"episode_length must be a positive int, got {episode_length!r}.")
+        dev = _resolve_device(device)
+        _init_warp()
+        super().__init__(device=dev, batch_size=torch.Size([num_envs]))
+        self.num_envs = num_envs
+        self.requires_grad = bool(requires_grad)
+        self.episode_length = episode_length
+        self.early_termination = bool(early_termination)
+        self.stochastic_init = bool(stochastic_init)
+        self.wp_device = wp.device_from_torch(dev)
+        self.num_nonfinite_resets = 0
+        self.num_nonfinite_grads = 0
+        self._state_dims = dict(self._state_layout())
+        self._aux_dims = dict(self._aux_layout())
+        self._nominal_params = {k: float(v) for k, v in self._param_defaults().items()}
+        self._default_params = {
+            k: torch.full((num_envs,), v, dtype=torch.float32, device=dev) for k, v in self._nominal_params.items()
+        }
+        self._generator = torch.Generator(device=dev)
+        self._build()
+        self._make_specs()
+        self._set_seed(seed)
+
+    # ------------------------------------------------------------------ subclass hooks
+    def _state_layout(self) -> Mapping[str, int]:
+        """Per-world size of each simulator state array, e.g. ``{"joint_q": 2, "joint_qd": 2}``."""
+        raise NotImplementedError
+
+    def _aux_layout(self) -> Mapping[str, int]:
+        """Per-world size of extra simulator outputs that are not state (e.g. body poses)."""
+        return {}
+
+    def _param_defaults(self) -> Mapping[str, float]:
+        """Nominal value of every physics parameter, each carried per world in ``("params", k)``."""
+        raise NotImplementedError
+
+    def _build(self) -> None:
+        """Build models and constant buffers; runs after the base attributes exist."""
+
+    def _simulate(
+        self,
+        action: wp.array,
+        state_in: Mapping[str, wp.array],
+        params: Mapping[str, wp.array],
+        state_out: Mapping[str, wp.array],
+    ) -> None:
+        """Launch the Warp kernels of one control step (all substeps).
+
+        Arrays are flat, world-major float32 (index ``world * dim + j``); ``params[k]`` has one
+        entry per world. The call may be recorded on a ``wp.Tape``: write every intermediate to a
+        freshly allocated (or per-substep) array, never to an input, and never overwrite an array
+        after a recorded kernel has read it. ``state_out`` holds state and auxiliary outputs.
+        """
+        raise NotImplementedError
+
+    def _sample_initial_state(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """Initial states ``{name: [n, dim]}``; stochastic when :attr:`stochastic_init` is set."""
+        raise NotImplementedError
+
+    def _compute_observation(
+        self, state: Mapping[str, torch.Tensor], action: torch.Tensor, params: Mapping[str, torch.Tensor]
+    ) -> torch.Tensor:
+        """Observation ``[num_envs, observation_dim]`` from a state and the last action."""
+        raise NotImplementedError
+
+    def _compute_reward(
+        self,
+        obs: torch.Tensor,
+        state: Mapping[str, torch.Tensor],
+        action: torch.Tensor,
+        params: Mapping[str, torch.Tensor],
+    ) -> torch.Tensor:
+        """Reward ``[num_envs]`` of the step that led to ``state`` under ``action``."""
+        raise NotImplementedError
+
+    def _compute_terminated(self, obs: torch.Tensor, state: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Early termination ``[num_envs]`` bool (only used when ``early_termination``)."""
+        return torch.zeros(obs.shape[0], dtype=torch.bool, device=obs.device)
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def state_keys(self) -> list[str]:
+        """Names of the simulator state entries, in the bridge's positional order."""
+        return list(self._state_dims)
+
+    @property
+    def aux_keys(self) -> list[str]:
+        """Names of the auxiliary simulator outputs."""
+        return list(self._aux_dims)
+
+    @property
+    def param_keys(self) -> list[str]:
+        """Names of the physics parameters carried under ``("params", name)``."""
+        return list(self._nominal_params)
+
+    @property
+    def nominal_params(self) -> dict[str, float]:
+        """The env's nominal physics parameters (a copy)."""
+        return dict(self._nominal_params)
+
+    def physics_params(self) -> dict[str, torch.Tensor]:
+        """The per-world defaults used at the next reset (copies)."""
+        return {k: v.clone() for k, v in self._default_params.items()}
+
+    def set_physics_params(self, **values: float | torch.Tensor) -> None:
+        """Set the per-world physics parameters used by the next reset.
+
+        Each value is a float (all worlds) or a tensor broadcastable to ``[num_envs]``. A reset
+        TensorDict that carries ``("params", name)`` overrides these for its worlds; an ongoing
+        rollout keeps the parameters of its TensorDict until a reset without them.
+
+        Raises:
+            KeyError: for a name the env does not have.
+            ValueError: for a non-finite value or a wrong shape.
+        """
+        for name, value in values.items():
+            if name not in self._default_params:
+                raise KeyError(
+                    f"{type(self).__name__} has no physics parameter {name!r}; choose from {self.param_keys}."
+                )
+            t = torch.as_tensor(value, dtype=torch.float32, device=self.device)
+            try:
+                t = t.expand(self.num_envs).clone()
+            except RuntimeError as err:
+                raise ValueError(
+                    f"{name}: expected a float or a tensor broadcastable to [{self.num_envs}], got shape "
+                    f"{tuple(t.shape)}."
+                ) from err
+            if not torch.isfinite(t).all():
+                raise ValueError(f"{name}: physics parameters must be finite.")
+            self._default_params[name] = t
+
+    def reset_physics_params(self) -> None:
+        """Restore the nominal physics parameters for later resets."""
+        self.set_physics_params(**self._nominal_params)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        n, dev = self.num_envs, self.device
+        state = Composite(
+            {k: Unbounded((n, d), dtype=torch.float32, device=dev) for k, d in self._state_dims.items()},
+            shape=(n,),
+            device=dev,
+        )
+        params = Composite(
+            {k: Unbounded((n,), dtype=torch.float32, device=dev) for k in self._nominal_params},
+            shape=(n,),
+            device=dev,
+        )
+        info = Composite(nonfinite=Binary(n=1, shape=(n, 1), dtype=torch.bool, device=dev), shape=(n,), device=dev)
+        self.observation_spec = Composite(
+            observation=Unbounded((n, self.observation_dim), dtype=torch.float32, device=dev),
+            state=state,
+            params=params,
+            step_count=Bounded(0, self.episode_length, shape=(n, 1), dtype=torch.int64, device=dev),
+            info=info,
+            shape=(n,),
+            device=dev,
+        )
+        self.action_spec = Bounded(-1.0, 1.0, shape=(n, self.action_dim), dtype=torch.float32, device=dev)
+        self.reward_spec = Unbounded(shape=(n, 1), dtype=torch.float32, device=dev)
+        self.full_done_spec = Composite(
+            done=Binary(n=1, shape=(n, 1), dtype=torch.bool, device=dev),
+            terminated=Binary(n=1, shape=(n, 1), dtype=torch.bool, device=dev),
+            truncated=Binary(n=1, shape=(n, 1), dtype=torch.bool, device=dev),
+            shape=(n,),
+            device=dev,
+        )
+
+    # ------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            seed = int(torch.randint(0, 2**62, (1,)).item())
+        self._generator.manual_seed(int(seed))
+
+    # ------------------------------------------------------------------ simulation
+    def _simulate_tensors(
+        self,
+        action: torch.Tensor,
+        states: Sequence[torch.Tensor],
+        params: Sequence[torch.Tensor],
+        tape_holder: object | None = None,
+    ) -> tuple[torch.Tensor, ...]:
+        """Run :meth:`_simulate` on tensors; with ``tape_holder`` record a tape on it."""
+        record = tape_holder is not None
+        a_wp = to_warp(action, record)
+        s_in = {k: to_warp(t, record) for k, t in zip(self._state_dims, states)}
+        p_in = {k: to_warp(t, record) for k, t in zip(self._nominal_params, params)}
+        dims = {**self._state_dims, **self._aux_dims}
+        outs = [torch.empty((self.num_envs, d), dtype=torch.float32, device=self.device) for d in dims.values()]
+        s_out = {k: wp.from_torch(o.reshape(-1), requires_grad=record) for k, o in zip(dims, outs)}
+        if record:
+            tape = wp.Tape()
+            with tape:
+                self._simulate(a_wp, s_in, p_in, s_out)
+            tape_holder.tape = tape
+            tape_holder.in_arrays = [a_wp, *s_in.values(), *p_in.values()]
+            tape_holder.out_arrays = list(s_out.values())
+            tape_holder.nonfinite = ~self._finite_worlds(outs)
+        else:
+            self._simulate(a_wp, s_in, p_in, s_out)
+        return tuple(outs)
+
+    @staticmethod
+    def _finite_worlds(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
+        ok = torch.ones(tensors[0].shape[0], dtype=torch.bool, device=tensors[0].device)
+        for t in tensors:
+            ok &= torch.isfinite(t.reshape(t.shape[0], -1)).all(-1)
+        return ok
+
+    def _count_nonfinite_grad(self, n: int) -> None:
+        self.num_nonfinite_grads += n
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action")
+        if action.shape != (self.num_envs, self.action_dim):
+            raise ValueError(
+                f"action must have shape [{self.num_envs}, {self.action_dim}], got {tuple(action.shape)}."
+            )
+        action = action.to(torch.float32).clamp(-1.0, 1.0)
+        states = [tensordict.get(("state", k)) for k in self._state_dims]
+        params = [tensordict.get(("params", k)) for k in self._nominal_params]
+        inputs = (action, *states, *params)
+        grad_path = self.requires_grad and torch.is_grad_enabled() and any(t.requires_grad for t in inputs)
+        if grad_path:
+            outs = WarpStepFunction.apply(self, *inputs)
+        else:
+            with torch.no_grad():
+                outs = self._simulate_tensors(action, states, params)
+        n_state = len(self._state_dims)
+        ok = self._finite_worlds(outs)
+        next_state = dict(zip(self._state_dims, outs[:n_state]))
+        aux = dict(zip(self._aux_dims, outs[n_state:]))
+        if not bool(ok.all()):
+            keep = ok.unsqueeze(-1)
+            next_state = {k: torch.where(keep, v, s.detach()) for (k, v), s in zip(next_state.items(), states)}
+            aux = {k: torch.where(keep, v, torch.zeros_like(v)) for k, v in aux.items()}
+        param_map = dict(zip(self._nominal_params, params))
+        full = {**next_state, **aux}
+        obs = self._compute_observation(full, action, param_map)
+        reward = self._compute_reward(obs, full, action, param_map)
+        ok = ok & torch.isfinite(obs).all(-1) & torch.isfinite(reward)
+        bad = ~ok
+        n_bad = int(bad.sum())
+        if n_bad:
+            self.num_nonfinite_resets += n_bad
+            obs = torch.where(bad.unsqueeze(-1), torch.zeros_like(obs), obs)
+            reward = torch.where(bad, torch.zeros_like(reward), reward)
+        if self.early_termination:
+            terminated = self._compute_terminated(obs, full)
+        else:
+            terminated = torch.zeros_like(bad)
+        terminated = (terminated | bad).unsqueeze(-1)
+        step_count = tensordict.get("step_count") + 1
+        truncated = (step_count >= self.episode_length) & ~terminated
+        return TensorDict(
+            {
+                "observation": obs,
+                "reward": reward.unsqueeze(-1),
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
+                "step_count": step_count,
+                "state": TensorDict(next_state, batch_size=self.batch_size, device=self.device),
+                "params": TensorDict(param_map, batch_size=self.batch_size, device=self.device),
+                "info": TensorDict({"nonfinite": bad.unsqueeze(-1)}, batch_size=self.batch_size, device=self.device),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
+        n, dev = self.num_envs, self.device
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(n)
+            if bool(mask.all()):
+                mask = None
+        params = {}
+        for k, default in self._default_params.items():
+            given = None if tensordict is None else tensordict.get(("params", k), None)
+            params[k] = default.clone() if given is None else self._validated_param(k, given)
+        init = self._sample_initial_state(n, self._generator)
+        zero_action = torch.zeros((n, self.action_dim), dtype=torch.float32, device=dev)
+        obs = self._compute_observation(init, zero_action, params)
+        state = dict(init)
+        step_count = torch.zeros((n, 1), dtype=torch.int64, device=dev)
+        if mask is not None and ("state", self.state_keys[0]) in tensordict.keys(True):
+            m = mask.unsqueeze(-1)
+            state = {k: torch.where(m, v, tensordict.get(("state", k))) for k, v in state.items()}
+            if "observation" in tensordict.keys():
+                obs = torch.where(m, obs, tensordict.get("observation"))
+            if "step_count" in tensordict.keys():
+                step_count = torch.where(m, step_count, tensordict.get("step_count"))
+        false = torch.zeros((n, 1), dtype=torch.bool, device=dev)
+        return TensorDict(
+            {
+                "observation": obs,
+                "step_count": step_count,
+                "state": TensorDict(state, batch_size=self.batch_size, device=dev),
+                "params": TensorDict(params, batch_size=self.batch_size, device=dev),
+                "info": TensorDict({"nonfinite": false.clone()}, batch_size=self.batch_size, device=dev),
+                "done": false.clone(),
+                "terminated": false.clone(),
+                "truncated": false.clone(),
+            },
+            batch_size=self.batch_size,
+            device=dev,
+        )
+
+    def _validated_param(self, name: str, value: torch.Tensor) -> torch.Tensor:
+        value = torch.as_tensor(value, device=self.device)
+        if value.shape != (self.num_envs,):
+            raise ValueError(
+                f"('params', {name!r}) must have shape [{self.num_envs}], got {tuple(value.shape)}."
+            )
+        return value if value.dtype == torch.float32 else value.to(torch.float32)
+
+    # ------------------------------------------------------------------ helpers for subclasses
+    def uniform(self, n: int, dim: int, low: float, high: float) -> torch.Tensor:
+        """``U(low, high)`` samples ``[n, dim]`` from the env's generator (zeros if not stochastic)."""
+        if not self.stochastic_init:
+            return torch.zeros((n, dim), dtype=torch.float32, device=self.device)
+        u = torch.rand((n, dim), generator=self._generator, device=self.device, dtype=torch.float32)
+        return low + (high - low) * u
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(num_envs={self.num_envs}, device={self.device}, "
+            f"requires_grad={self.requires_grad}, episode_length={self.episode_length})"
+        )
+
+
+def wrap_angle(theta: torch.Tensor) -> torch.Tensor:
+    """Angle wrapped to ``(-pi, pi]`` (differentiable almost everywhere)."""
+    return torch.atan2(torch.sin(theta), torch.cos(theta))
+
