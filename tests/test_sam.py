@@ -49,9 +49,9 @@ def t_of(p: torch.Tensor, adaptive: bool, eta: float) -> torch.Tensor:
     return p.abs() + eta if adaptive else torch.ones_like(p)
 
 
-def expected_eps(ps, gs, rhos, ts):
-    norm = math.sqrt(sum(float(((t * g) ** 2).sum()) for t, g in zip(ts, gs)))
-    return [rho * t**2 * g / (norm + 1e-12) for rho, t, g in zip(rhos, ts, gs)]
+def expected_eps(gs, rhos, ts):
+    norm = math.sqrt(sum(float(((t * g) ** 2).sum()) for t, g in zip(ts, gs, strict=True)))
+    return [rho * t**2 * g / (norm + 1e-12) for rho, t, g in zip(rhos, ts, gs, strict=True)]
 
 
 def expected_sam_update(w, b, *, rho, adaptive, eta, lr, wd):
@@ -59,7 +59,7 @@ def expected_sam_update(w, b, *, rho, adaptive, eta, lr, wd):
     w, b = w.detach().clone(), b.detach().clone()
     gw, gb = grads_at(w, b)
     ts = [t_of(w, adaptive, eta), t_of(b, adaptive, eta)]
-    ew, eb = expected_eps([w, b], [gw, gb], [rho, rho], ts)
+    ew, eb = expected_eps([gw, gb], [rho, rho], ts)
     sw, sb = grads_at(w + ew, b + eb)
     return w - lr * (sw + wd * w), b - lr * (sb + wd * b)
 
@@ -98,7 +98,7 @@ def test_step_returns_perturbed_loss_and_perturbation_norm() -> None:
     opt = SAM([w, b], torch.optim.SGD, rho=0.1, lr=0.05)
     backward(w, b)
     gw, gb = grads_at(w, b)
-    ew, eb = expected_eps(None, [gw, gb], [0.1, 0.1], [torch.ones_like(w), torch.ones_like(b)])
+    ew, eb = expected_eps([gw, gb], [0.1, 0.1], [torch.ones_like(w), torch.ones_like(b)])
     expected_loss = loss_fn(w.detach() + ew, b.detach() + eb)
     loss = opt.step(lambda: backward(w, b))
     torch.testing.assert_close(loss.detach(), expected_loss, **TOL)
@@ -147,7 +147,7 @@ def test_per_group_rho_and_adaptivity() -> None:
     w0, b0 = w.detach().clone(), b.detach().clone()
     backward(w, b)
     gw, gb = w.grad.clone(), b.grad.clone()
-    ew, eb = expected_eps(None, [gw, gb], [0.1, 0.3], [torch.ones_like(w), b0.abs() + 0.05])
+    ew, eb = expected_eps([gw, gb], [0.1, 0.3], [torch.ones_like(w), b0.abs() + 0.05])
     opt.first_step(zero_grad=True)
     torch.testing.assert_close(w.detach(), w0 + ew, **TOL)
     torch.testing.assert_close(b.detach(), b0 + eb, **TOL)
@@ -259,10 +259,10 @@ def test_looksam_reuse_step_matches_formula() -> None:
     backward(w, b)
     g_s = [w.grad.clone(), b.grad.clone()]
     opt.second_step(zero_grad=True)
-    coef = sum(float((s * x).sum()) for s, x in zip(g_s, g)) / sum(float((x * x).sum()) for x in g)
-    g_v = [s - coef * x for s, x in zip(g_s, g)]
-    assert abs(sum(float((v * x).sum()) for v, x in zip(g_v, g))) < 1e-12  # orthogonal to g
-    for p, v in zip((w, b), g_v):
+    coef = sum(float((s * x).sum()) for s, x in zip(g_s, g, strict=True)) / sum(float((x * x).sum()) for x in g)
+    g_v = [s - coef * x for s, x in zip(g_s, g, strict=True)]
+    assert abs(sum(float((v * x).sum()) for v, x in zip(g_v, g, strict=True))) < 1e-12  # orthogonal to g
+    for p, v in zip((w, b), g_v, strict=True):
         torch.testing.assert_close(opt.state[p]["g_v"], v, **TOL_PROJ)
 
     # Two reuse steps: one via reuse_step(), one via step(closure) (closure not called).
@@ -275,7 +275,7 @@ def test_looksam_reuse_step_matches_formula() -> None:
         g1 = [w.grad.clone(), b.grad.clone()]
         n_g = math.sqrt(sum(float((x * x).sum()) for x in g1))
         n_v = math.sqrt(sum(float((v * v).sum()) for v in g_v))
-        d = [x + alpha * n_g / (n_v + 1e-12) * v for x, v in zip(g1, g_v)]
+        d = [x + alpha * n_g / (n_v + 1e-12) * v for x, v in zip(g1, g_v, strict=True)]
         if use_step:
             assert opt.step(lambda: calls.append(1)) is None
         else:

@@ -42,7 +42,7 @@ def _global_norm(tensors: list[Tensor]) -> Tensor:
 
 def _global_dot(a: list[Tensor], b: list[Tensor]) -> Tensor:
     dev = a[0].device
-    return torch.stack([(x * y).sum().to(dev) for x, y in zip(a, b)]).sum()
+    return torch.stack([(x * y).sum().to(dev) for x, y in zip(a, b, strict=True)]).sum()
 
 
 class SAM(torch.optim.Optimizer):
@@ -133,9 +133,9 @@ class SAM(torch.optim.Optimizer):
                 "at the current parameters before first_step() or step(closure)."
             )
         scales = [p.abs() + g["eta"] if g["adaptive"] else None for g, p in pairs]
-        grad_norm = _global_norm([p.grad if t is None else t * p.grad for (_, p), t in zip(pairs, scales)])
+        grad_norm = _global_norm([p.grad if t is None else t * p.grad for (_, p), t in zip(pairs, scales, strict=True)])
         eps_list = []
-        for (group, p), t in zip(pairs, scales):
+        for (group, p), t in zip(pairs, scales, strict=True):
             eps = p.grad * (group["rho"] / (grad_norm.to(p.device) + _TINY))
             if t is not None:
                 eps = eps * t.square()
@@ -316,7 +316,7 @@ class LookSAM(SAM):
         if pairs:
             gs, g_s = [g for _, g in pairs], [p.grad for p, _ in pairs]
             coef = _global_dot(g_s, gs) / (_global_dot(gs, gs) + _TINY)
-            for (p, g), s in zip(pairs, g_s):
+            for (p, g), s in zip(pairs, g_s, strict=True):
                 self.state[p]["g_v"] = s - coef.to(p.device) * g
         super().second_step(zero_grad)
         self.num_steps += 1
@@ -339,7 +339,7 @@ class LookSAM(SAM):
         if ps:
             g_v = [self.state[p]["g_v"] for p in ps]
             scale = self.alpha * _global_norm([p.grad for p in ps]) / (_global_norm(g_v) + _TINY)
-            for p, v in zip(ps, g_v):
+            for p, v in zip(ps, g_v, strict=True):
                 p.grad.add_(v * scale.to(p.device))
         self.base_optimizer.step()
         self.num_steps += 1
