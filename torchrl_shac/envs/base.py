@@ -32,6 +32,8 @@ Subclasses implement :meth:`_state_layout`, :meth:`_param_defaults`, :meth:`_sim
 
 from __future__ import annotations
 
+import logging
+import os
 from collections.abc import Mapping, Sequence
 
 import torch
@@ -44,13 +46,16 @@ from torchrl_shac.envs._bridge import WarpStepFunction, to_warp
 
 __all__ = ["WarpEnv"]
 
+# Warp prints a banner and a line per loaded kernel module; keep quiet unless asked to be verbose.
+if not os.environ.get("TORCHRL_SHAC_WARP_VERBOSE"):
+    wp.config.log_level = max(wp.config.log_level, logging.WARNING)
+
 _WARP_READY = False
 
 
 def _init_warp() -> None:
     global _WARP_READY
     if not _WARP_READY:
-        wp.config.quiet = True
         wp.init()
         _WARP_READY = True
 

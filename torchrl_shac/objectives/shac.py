@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
 
@@ -161,7 +161,7 @@ class SHACLoss(LossModule):
             *self.critic_network.in_keys,
             *[("next", key) for key in self.critic_network.in_keys],
         ]
-        self._in_keys = list(dict.fromkeys(keys))
+        self._in_keys = list(dict.fromkeys(unravel_key(k) for k in keys))
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -218,6 +218,31 @@ class SHACLoss(LossModule):
 
         Writes the detached TD(lambda) targets into ``tensordict[value_target]``.
         """
+        loss_actor, next_value = self._actor_loss_and_next_value(tensordict)
+        with torch.no_grad():
+            data = tensordict.detach()
+            target = self.value_estimator.value_estimate(data, next_value=next_value.detach())
+        tensordict.set(self.tensor_keys.value_target, target)
+        data.set(self.tensor_keys.value_target, target)
+        loss_value = self.loss_value(data)
+        td_out = TensorDict(
+            {
+                "loss_actor": loss_actor,
+                "loss_value": loss_value,
+                "reward_mean": tensordict.get(("next", self.tensor_keys.reward)).detach().mean(),
+                "value_target_mean": target.mean(),
+                "bootstrap_value_mean": next_value.detach().mean(),
+            },
+            batch_size=[],
+        )
+        self._clear_weakrefs(tensordict, td_out, "critic_network_params", "target_critic_network_params")
+        return td_out
+
+    def loss_actor(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The actor loss alone (no critic targets): what SHAC-ASAM re-evaluates at perturbed weights."""
+        return self._actor_loss_and_next_value(tensordict)[0]
+
+    def _actor_loss_and_next_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         if tensordict.ndim < 2:
             raise ValueError(
                 "SHACLoss expects a rollout TensorDict of shape [*batch, time] (time last), e.g. from "
@@ -234,26 +259,7 @@ class SHACLoss(LossModule):
                 f"the critic's {self.tensor_keys.value!r} has shape {tuple(next_value.shape)} but the reward has "
                 f"{tuple(reward.shape)}; the critic must output one value per step (trailing dim 1)."
             )
-        loss_actor = self._actor_objective(reward, done, terminated, next_value)
-
-        with torch.no_grad():
-            data = tensordict.detach()
-            target = self.value_estimator.value_estimate(data, next_value=next_value.detach())
-        tensordict.set(self.tensor_keys.value_target, target)
-        data.set(self.tensor_keys.value_target, target)
-        loss_value = self.loss_value(data)
-        td_out = TensorDict(
-            {
-                "loss_actor": loss_actor,
-                "loss_value": loss_value,
-                "reward_mean": reward.detach().mean(),
-                "value_target_mean": target.mean(),
-                "bootstrap_value_mean": next_value.detach().mean(),
-            },
-            batch_size=[],
-        )
-        self._clear_weakrefs(tensordict, td_out, "critic_network_params", "target_critic_network_params")
-        return td_out
+        return self._actor_objective(reward, done, terminated, next_value), next_value
 
     def _actor_objective(
         self, reward: torch.Tensor, done: torch.Tensor, terminated: torch.Tensor, next_value: torch.Tensor

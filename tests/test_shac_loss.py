@@ -1,0 +1,153 @@
+"""SHACLoss on hand-computable rollouts."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.objectives import SoftUpdate
+from torchrl.objectives.utils import ValueEstimators
+
+from torchrl_shac.objectives import SHACLoss
+
+GAMMA = 0.9
+
+
+class ConstValue(torch.nn.Module):
+    """V(s) = c + 0 * s (so the gradient path through the observation exists)."""
+
+    def __init__(self, c: float) -> None:
+        super().__init__()
+        self.c = torch.nn.Parameter(torch.tensor(c))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.c + 0.0 * obs[..., :1]
+
+
+def _loss(c=2.0, obs_key="observation", value_key="state_value"):
+    actor = TensorDictModule(torch.nn.Linear(1, 1), in_keys=[obs_key], out_keys=["action"])
+    critic = TensorDictModule(ConstValue(c), in_keys=[obs_key], out_keys=[value_key])
+    loss = SHACLoss(actor, critic)
+    loss.make_value_estimator(ValueEstimators.TDLambda, gamma=GAMMA, lmbda=0.5)
+    return loss
+
+
+def _rollout(rewards, done=None, terminated=None, reward_key="reward"):
+    r = torch.tensor(rewards, dtype=torch.float32).unsqueeze(-1)
+    n, h, _ = r.shape
+    done = torch.zeros(n, h, 1, dtype=torch.bool) if done is None else torch.tensor(done).unsqueeze(-1)
+    term = torch.zeros_like(done) if terminated is None else torch.tensor(terminated).unsqueeze(-1)
+    return TensorDict(
+        {
+            "observation": torch.zeros(n, h, 1),
+            "next": {"observation": torch.zeros(n, h, 1), reward_key: r, "done": done, "terminated": term,
+                     "truncated": done & ~term},
+        },
+        batch_size=[n, h],
+    )
+
+
+def test_actor_loss_without_episode_end():
+    loss = _loss(c=2.0)
+    rewards = [[1.0, 2.0, 3.0], [0.0, -1.0, 4.0]]
+    out = loss(_rollout(rewards))
+    h, n = 3, 2
+    expected = 0.0
+    for r in rewards:
+        expected += sum(GAMMA**t * r[t] for t in range(h)) + GAMMA**h * 2.0
+    expected = -expected / (n * h)
+    assert out["loss_actor"].item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_actor_loss_with_termination_and_truncation_inside_the_window():
+    loss = _loss(c=2.0)
+    rewards = [[1.0, 2.0, 3.0, 4.0], [1.0, 1.0, 1.0, 1.0]]
+    done = [[False, True, False, False], [False, True, False, False]]
+    term = [[False, True, False, False], [False, False, False, False]]  # world 1 truncated at t=1
+    out = loss(_rollout(rewards, done, term))
+    # world 0: segment [0,1] terminated (no bootstrap); segment [2,3] bootstraps gamma^2 * V
+    w0 = (1.0 + GAMMA * 2.0) + (3.0 + GAMMA * 4.0 + GAMMA**2 * 2.0)
+    # world 1: segment [0,1] truncated: bootstrap gamma^2 * V; segment [2,3] the same
+    w1 = (1.0 + GAMMA + GAMMA**2 * 2.0) + (1.0 + GAMMA + GAMMA**2 * 2.0)
+    assert out["loss_actor"].item() == pytest.approx(-(w0 + w1) / (2 * 4), rel=1e-6)
+
+
+def test_value_targets_are_td_lambda_and_loss_value_regresses_on_them():
+    loss = _loss(c=0.0)
+    td = _rollout([[1.0, 1.0]])
+    out = loss(td)
+    # V = 0 everywhere: TD(lambda) targets reduce to discounted reward-to-go inside the window
+    target = td["value_target"].squeeze(-1)
+    torch.testing.assert_close(target, torch.tensor([[1.0 + 0.5 * GAMMA * 1.0, 1.0]]))
+    assert not target.requires_grad
+    expected = ((0 - target) ** 2).mean()
+    assert out["loss_value"].item() == pytest.approx(expected.item(), rel=1e-6)
+    assert loss.loss_value(td).item() == pytest.approx(expected.item(), rel=1e-6)
+
+
+def test_actor_loss_gradient_reaches_rewards_and_bootstrap_observations_not_critic():
+    loss = _loss(c=1.0)
+    td = _rollout([[1.0, 2.0]])
+    r = td["next", "reward"].clone().requires_grad_(True)
+    td["next", "reward"] = r
+    out = loss(td)
+    out["loss_actor"].backward()
+    torch.testing.assert_close(r.grad.squeeze(), torch.tensor([-1.0, -GAMMA]) / 2)
+    critic_c = next(p for n, p in loss.named_parameters() if n.startswith("critic_network_params"))
+    assert critic_c.grad is None, "the actor loss must not train the critic"
+
+
+def test_set_keys_with_nested_keys():
+    loss = _loss(obs_key=("agent", "obs"))
+    loss.set_keys(reward=("agent", "reward"), value_target=("agent", "vt"))
+    td = _rollout([[1.0, 2.0]], reward_key=("agent", "reward"))
+    td["agent", "obs"] = torch.zeros(1, 2, 1)
+    td["next", "agent", "obs"] = torch.zeros(1, 2, 1)
+    out = loss(td)
+    assert ("agent", "vt") in td.keys(True)
+    assert ("next", "agent", "reward") in loss.in_keys
+    assert torch.isfinite(out["loss_actor"])
+    with pytest.raises(ValueError):
+        loss.set_keys(no_such_key="x")
+
+
+def test_errors_name_the_problem():
+    loss = _loss()
+    with pytest.raises(ValueError, match="time last"):
+        loss(TensorDict({"observation": torch.zeros(2, 1)}, [2]))
+    with pytest.raises(KeyError, match="value_target"):
+        loss.loss_value(TensorDict({"observation": torch.zeros(2, 1)}, [2]))
+    actor = TensorDictModule(torch.nn.Linear(1, 1), in_keys=["observation"], out_keys=["action"])
+    critic = TensorDictModule(ConstValue(0.0), in_keys=["observation"], out_keys=["state_value"])
+    with pytest.raises(TypeError, match="make_value_estimator"):
+        SHACLoss(actor, critic, gamma=0.9)
+    with pytest.raises(ValueError, match="reduction"):
+        SHACLoss(actor, critic, reduction="max")
+
+
+def test_state_dict_round_trip_and_soft_update():
+    loss = _loss(c=3.0)
+    updater = SoftUpdate(loss, tau=0.5)
+    crit = next(p for n, p in loss.named_parameters() if n.startswith("critic_network_params"))
+    with torch.no_grad():
+        crit.fill_(5.0)
+    updater.step()
+    target = next(b for n, b in loss.named_buffers() if n.startswith("target_critic_network_params"))
+    assert target.item() == pytest.approx(4.0)  # 0.5 * 3 + 0.5 * 5
+    sd = loss.state_dict()
+    other = _loss(c=0.0)
+    other.load_state_dict(sd)
+    for (n1, t1), (n2, t2) in zip(loss.state_dict().items(), other.state_dict().items()):
+        assert n1 == n2 and torch.equal(t1, t2)
+
+
+def test_reduction_none_gives_per_world_losses():
+    loss = _loss(c=0.0)
+    loss.reduction = "none"
+    out = loss(_rollout([[1.0], [2.0]]))
+    torch.testing.assert_close(out["loss_actor"], torch.tensor([-1.0, -2.0]))
+
+
+if __name__ == "__main__":
+    pytest.main([__file__, "-q"])

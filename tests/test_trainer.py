@@ -1,0 +1,136 @@
+"""SHACTrainer on Cartpole (CPU): learning, resume, SHAC-ASAM's re-simulation, the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_shac.trainers import SHACConfig, SHACTrainer, config_from_args
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cfg(tmp_path, **kw) -> SHACConfig:
+    base = dict(num_envs=8, horizon=8, epochs=4, eval_envs=4, critic_iterations=2, critic_minibatches=2,
+                logger="none", progress_bar=False, out_dir=str(tmp_path / "run"), eval_interval=0)
+    base.update(kw)
+    return SHACConfig.for_env("cartpole_swingup", **base)
+
+
+def _actor_vector(trainer: SHACTrainer) -> torch.Tensor:
+    return torch.cat([p.detach().reshape(-1) for p in trainer.actor.parameters()])
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "asam"])
+def test_cartpole_learns(tmp_path, optimizer):
+    """SHAC and SHAC-ASAM end far better than they started (test-sized budget)."""
+    cfg = SHACConfig.for_env("cartpole_swingup", num_envs=32, epochs=30, eval_envs=8, logger="csv",
+                             progress_bar=False, out_dir=str(tmp_path / optimizer), optimizer=optimizer, rho=0.1,
+                             eval_interval=10)
+    summary = SHACTrainer(cfg).train()
+    assert summary["epochs"] == 30 and summary["env_steps"] == 30 * 32 * 32
+    assert summary["skipped_updates"] == 0
+    init, final = summary["initial_eval_reward"], summary["final_eval_reward"]
+    # a random-initialised policy scores about -1e4 over 240 steps; learning reaches ~-2e3
+    assert final > 0.4 * init, (init, final)
+    on_disk = json.loads((tmp_path / optimizer / "summary.json").read_text())
+    for key in ["initial_eval_reward", "final_eval_reward", "env_steps", "wall_clock_s", "epochs"]:
+        assert key in on_disk
+    assert (tmp_path / optimizer / "checkpoints" / "best_policy.pt").is_file()
+    assert any((tmp_path / optimizer / "logs").rglob("*.csv"))
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "asam", "looksam"])
+def test_resume_equals_uninterrupted_run(tmp_path, optimizer):
+    full = SHACTrainer(_cfg(tmp_path / "a", optimizer=optimizer, looksam_k=2, checkpoint_interval=2, resume=False))
+    full.train()
+    # the same run, killed after its epoch-2 checkpoint (the evaluation state is restored too)
+    first = SHACTrainer(_cfg(tmp_path / "b", optimizer=optimizer, looksam_k=2, checkpoint_interval=2, epochs=4))
+    first.initial_eval_reward = first.evaluate()
+    first._save_best(first.initial_eval_reward)
+    first.last_eval_reward = first.initial_eval_reward
+    for _ in range(2):
+        first.train_epoch()
+    first.save()
+    first.train_epoch()  # work after the checkpoint is lost in the "crash"
+    del first
+    resumed = SHACTrainer(_cfg(tmp_path / "b", optimizer=optimizer, looksam_k=2, checkpoint_interval=2, epochs=4))
+    resumed.train()
+    assert resumed.epoch == 4 and resumed.env_steps == full.env_steps
+    assert torch.equal(_actor_vector(full), _actor_vector(resumed))
+    for (n, a), (_, b) in zip(full.loss.state_dict().items(), resumed.loss.state_dict().items()):
+        assert torch.equal(a, b), n
+
+
+def test_asam_resimulates_the_same_window(tmp_path):
+    trainer = SHACTrainer(_cfg(tmp_path, optimizer="asam", rho=0.5))
+    calls = []
+    original = trainer._rollout
+
+    def spy(start):
+        calls.append((start.clone(), torch.get_rng_state().clone()))
+        return original(start)
+
+    trainer._rollout = spy
+    trainer.train_epoch()
+    assert len(calls) == 2, "SHAC-ASAM simulates the window twice"
+    (s1, rng1), (s2, rng2) = calls
+    assert torch.equal(rng1, rng2), "the second pass must replay the same exploration noise"
+    for key in s1.keys(True, True):
+        assert torch.equal(s1[key], s2[key]), key
+    assert trainer.env_steps == 8 * 8, "the window is counted once"
+
+
+def test_asam_with_zero_rho_replays_bitwise(tmp_path):
+    """With rho = 0 the perturbed rollout is the first one again, bit for bit."""
+    trainer = SHACTrainer(_cfg(tmp_path, optimizer="asam", rho=0.0))
+    outs = []
+    original = trainer._rollout
+    trainer._rollout = lambda start: outs.append(original(start)) or outs[-1]
+    trainer.train_epoch()
+    a, b = outs
+    assert torch.equal(a["action"], b["action"])
+    assert torch.equal(a["next", "reward"], b["next", "reward"])
+
+
+def test_looksam_does_the_second_pass_every_k_epochs(tmp_path):
+    trainer = SHACTrainer(_cfg(tmp_path, optimizer="looksam", looksam_k=3))
+    n = []
+    original = trainer._rollout
+    trainer._rollout = lambda start: n.append(1) or original(start)
+    for _ in range(4):
+        trainer.train_epoch()
+    assert len(n) == 4 + 2  # ascent passes at epochs 0 and 3
+
+
+def test_config_cli_and_validation(tmp_path):
+    cfg = config_from_args(["--env", "ant", "--epochs", "7", "--actor-hidden", "32,16", "--obs-norm", "false",
+                            "--env-kwargs", '{"episode_length": 50}'])
+    assert cfg.env == "ant" and cfg.epochs == 7 and cfg.actor_hidden == (32, 16) and cfg.obs_norm is False
+    assert cfg.critic_hidden == (64, 64) and cfg.actor_lr == 2e-3, "DiffRL's Ant defaults apply"
+    assert cfg.env_kwargs == {"episode_length": 50}
+    with pytest.raises(SystemExit):
+        config_from_args(["--critic-minibatches", "3", "--num-envs", "5", "--horizon", "1"])
+    with pytest.raises(ValueError, match="optimizer"):
+        SHACConfig(optimizer="lbfgs")
+    with pytest.raises(ValueError, match="num_envs"):
+        SHACConfig(num_envs=0)
+
+
+def test_example_script_writes_summary(tmp_path):
+    out = tmp_path / "ex"
+    cmd = [sys.executable, str(ROOT / "examples" / "train_shac_asam.py"), "--epochs", "2", "--num-envs", "4",
+           "--horizon", "4", "--critic-minibatches", "2", "--eval-envs", "2", "--seed", "3", "--device", "cpu",
+           "--out", str(out), "--progress-bar", "false"]
+    subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True, timeout=600)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["optimizer"] == "asam" and summary["epochs"] == 2 and summary["seed"] == 3
+
+
+if __name__ == "__main__":
+    pytest.main([__file__, "-q"])

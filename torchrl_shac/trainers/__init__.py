@@ -1,0 +1,17 @@
+"""SHAC / SHAC-ASAM training: :class:`SHACTrainer`, :class:`SHACConfig` and checkpoints."""
+
+from torchrl_shac.trainers.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_shac.trainers.config import ENV_DEFAULTS, SHACConfig, config_from_args
+from torchrl_shac.trainers.running_stats import RunningMeanStd
+from torchrl_shac.trainers.shac import SHACTrainer, evaluate_policy
+
+__all__ = [
+    "SHACConfig",
+    "SHACTrainer",
+    "ENV_DEFAULTS",
+    "config_from_args",
+    "evaluate_policy",
+    "RunningMeanStd",
+    "save_checkpoint",
+    "load_checkpoint",
+]

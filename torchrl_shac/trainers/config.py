@@ -1,0 +1,222 @@
+"""Configuration of SHAC / SHAC-ASAM training, with DiffRL's per-env defaults."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+__all__ = ["SHACConfig", "ENV_DEFAULTS", "config_from_args"]
+
+
+@dataclass
+class SHACConfig:
+    """Everything a SHAC or SHAC-ASAM run needs. Build one with :meth:`for_env` to get DiffRL's
+    per-env defaults, then override fields."""
+
+    env: str = "cartpole_swingup"
+    """Registered env name (``torchrl_shac.envs.list_envs()``)."""
+    num_envs: int = 64
+    """Parallel worlds (DiffRL's ``num_actors``)."""
+    horizon: int = 32
+    """Short-horizon window length h (``steps_num``)."""
+    epochs: int = 500
+    """Number of actor updates (``max_epochs``); each simulates ``num_envs * horizon`` env steps."""
+    actor_hidden: tuple[int, ...] = (64, 64)
+    """Hidden sizes of the actor MLP (ELU + LayerNorm)."""
+    critic_hidden: tuple[int, ...] = (64, 64)
+    """Hidden sizes of the critic MLP (ELU + LayerNorm)."""
+    actor_lr: float = 1e-2
+    """Initial actor learning rate."""
+    critic_lr: float = 1e-3
+    """Initial critic learning rate."""
+    lr_schedule: Literal["linear", "constant"] = "linear"
+    """``linear``: decay from the initial rate to ``min_lr`` at the last epoch (DiffRL)."""
+    min_lr: float = 1e-5
+    """Final learning rate of the linear schedule."""
+    betas: tuple[float, float] = (0.7, 0.95)
+    """Adam betas of both optimisers (DiffRL)."""
+    gamma: float = 0.99
+    """Discount factor (actor loss and TD(lambda) targets)."""
+    lmbda: float = 0.95
+    """TD(lambda) parameter of the critic targets."""
+    critic_iterations: int = 16
+    """Passes over the window's data per epoch when fitting the critic."""
+    critic_minibatches: int = 4
+    """Minibatches per critic pass (minibatch size = num_envs * horizon / critic_minibatches)."""
+    target_critic_alpha: float = 0.2
+    """Polyak factor: target <- alpha * target + (1 - alpha) * critic, once per epoch."""
+    grad_norm: float | None = 1.0
+    """Global grad-norm clip of actor and critic gradients (``None`` disables clipping)."""
+    obs_norm: bool = True
+    """Normalise observations with running mean/std, frozen during each window."""
+    init_log_std: float = -1.0
+    """Initial state-independent log-std of the actor."""
+    optimizer: Literal["adam", "sam", "asam", "looksam"] = "adam"
+    """Actor optimiser: plain Adam (SHAC), SAM, ASAM (SHAC-ASAM) or LookSAM-ASAM (cheap variant)."""
+    rho: float = 0.05
+    """Radius of the sharpness-aware neighbourhood (the paper uses 0.75 for ASAM on Ant)."""
+    eta: float = 0.01
+    """ASAM's T = |theta| + eta offset (so that zero weights are perturbed too)."""
+    looksam_k: int = 5
+    """LookSAM: recompute the sharpness direction every k-th update."""
+    looksam_alpha: float = 0.7
+    """LookSAM: weight of the reused sharpness component."""
+    seed: int = 0
+    """Seed of torch, the env's generator and the evaluation env."""
+    device: str = "cpu"
+    """``cpu`` or ``cuda:N``."""
+    eval_interval: int = 50
+    """Run deterministic evaluation episodes every this many epochs (0 disables; the first and last
+    epochs are always evaluated)."""
+    eval_envs: int = 16
+    """Worlds (= episodes) per evaluation."""
+    checkpoint_interval: int = 50
+    """Save a resumable checkpoint every this many epochs (and at the end)."""
+    log_interval: int = 1
+    """Log scalars every this many epochs."""
+    out_dir: str = "runs/shac"
+    """Run directory: logs, checkpoints, ``summary.json``."""
+    logger: Literal["csv", "wandb", "tensorboard", "none"] = "csv"
+    """TorchRL logger backend (wandb runs offline unless ``WANDB_MODE`` says otherwise)."""
+    wandb_project: str = "torchrl_shac"
+    """wandb project name."""
+    resume: bool = True
+    """Resume from ``out_dir/checkpoints/last.pt`` if it exists."""
+    progress_bar: bool = True
+    """Show a tqdm progress bar with reward and env-steps/s."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Extra keyword arguments for ``make_env`` (e.g. ``{"episode_length": 500}``)."""
+
+    @classmethod
+    def for_env(cls, env: str, **overrides: Any) -> SHACConfig:
+        """DiffRL's SHAC configuration for ``env`` (``ENV_DEFAULTS``), then ``overrides``."""
+        base = dict(ENV_DEFAULTS.get(env, {}))
+        base.update(overrides)
+        return cls(env=env, **base)
+
+    def __post_init__(self) -> None:
+        self.actor_hidden = tuple(int(h) for h in self.actor_hidden)
+        self.critic_hidden = tuple(int(h) for h in self.critic_hidden)
+        self.betas = tuple(float(b) for b in self.betas)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first bad field and what it accepts."""
+        positive_ints = ["num_envs", "horizon", "epochs", "critic_iterations", "critic_minibatches", "eval_envs",
+                         "looksam_k", "log_interval", "checkpoint_interval"]
+        for name in positive_ints:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}.")
+        if self.eval_interval < 0:
+            raise ValueError(f"eval_interval must be >= 0 (0 disables periodic evaluation), got {self.eval_interval}.")
+        for name in ["actor_lr", "critic_lr", "min_lr"]:
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite float, got {v!r}.")
+        for name, lo, hi in [("gamma", 0.0, 1.0), ("lmbda", 0.0, 1.0), ("target_critic_alpha", 0.0, 1.0),
+                             ("looksam_alpha", 0.0, math.inf)]:
+            v = getattr(self, name)
+            if not (lo <= v <= hi):
+                raise ValueError(f"{name} must be in [{lo}, {hi}], got {v!r}.")
+        if self.rho < 0 or self.eta < 0:
+            raise ValueError(f"rho and eta must be >= 0, got rho={self.rho}, eta={self.eta}.")
+        if self.grad_norm is not None and not self.grad_norm > 0:
+            raise ValueError(f"grad_norm must be > 0 or None (no clipping), got {self.grad_norm!r}.")
+        choices = {"optimizer": ("adam", "sam", "asam", "looksam"), "lr_schedule": ("linear", "constant"),
+                   "logger": ("csv", "wandb", "tensorboard", "none")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}.")
+        if (self.num_envs * self.horizon) % self.critic_minibatches:
+            raise ValueError(
+                f"critic_minibatches={self.critic_minibatches} must divide num_envs * horizon = "
+                f"{self.num_envs * self.horizon}."
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-friendly dict of every field."""
+        return dataclasses.asdict(self)
+
+
+#: DiffRL's ``examples/cfg/shac/<env>.yaml`` values (see shared/reference), keyed by env name.
+ENV_DEFAULTS: dict[str, dict[str, Any]] = {
+    "cartpole_swingup": dict(num_envs=64, horizon=32, epochs=500, actor_hidden=(64, 64), critic_hidden=(64, 64),
+                             actor_lr=1e-2, critic_lr=1e-3, target_critic_alpha=0.2),
+    "ant": dict(num_envs=64, horizon=32, epochs=2000, actor_hidden=(128, 64, 32), critic_hidden=(64, 64),
+                actor_lr=2e-3, critic_lr=2e-3, target_critic_alpha=0.2, eval_interval=100, eval_envs=16),
+    "humanoid": dict(num_envs=64, horizon=32, epochs=2000, actor_hidden=(256, 128), critic_hidden=(128, 128),
+                     actor_lr=2e-3, critic_lr=5e-4, target_critic_alpha=0.995, eval_interval=100, eval_envs=16),
+    "hopper": dict(num_envs=256, horizon=32, epochs=2000, actor_hidden=(128, 64, 32), critic_hidden=(64, 64),
+                   actor_lr=2e-3, critic_lr=2e-4, target_critic_alpha=0.2, eval_interval=100),
+    "cheetah": dict(num_envs=64, horizon=32, epochs=2000, actor_hidden=(128, 64, 32), critic_hidden=(64, 64),
+                    actor_lr=2e-3, critic_lr=2e-3, target_critic_alpha=0.2, eval_interval=100),
+}
+
+
+def _parse_value(text: str, default: Any) -> Any:
+    import json
+
+    if isinstance(default, bool):
+        if text.lower() in ("1", "true", "yes", "on"):
+            return True
+        if text.lower() in ("0", "false", "no", "off"):
+            return False
+        raise argparse.ArgumentTypeError(f"expected a boolean (true/false), got {text!r}")
+    if isinstance(default, tuple):
+        return tuple(type(default[0])(x) if default else float(x) for x in text.replace(",", " ").split())
+    if isinstance(default, dict):
+        return json.loads(text)
+    if default is None:
+        return None if text.lower() == "none" else float(text)
+    if isinstance(default, float):
+        return None if text.lower() == "none" else float(text)
+    return type(default)(text)
+
+
+def config_from_args(argv: list[str] | None = None, **defaults: Any) -> SHACConfig:
+    """Parse ``--field-name VALUE`` for every :class:`SHACConfig` field.
+
+    ``--env`` is read first so that its DiffRL defaults apply, then ``defaults`` (the example
+    script's own, e.g. ``optimizer="asam"``), then the command line. Tuples take comma- or
+    space-separated values (``--actor-hidden 128,64,32``), ``env_kwargs`` takes JSON.
+    """
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--env", default=defaults.get("env", SHACConfig.env))
+    known, _ = pre.parse_known_args(argv)
+    base = SHACConfig.for_env(known.env, **{k: v for k, v in defaults.items() if k != "env"})
+    parser = argparse.ArgumentParser(description="Train SHAC / SHAC-ASAM on a differentiable Warp env.")
+    docs = _field_docs()
+    for f in dataclasses.fields(SHACConfig):
+        default = getattr(base, f.name)
+        parser.add_argument(
+            "--" + f.name.replace("_", "-"),
+            dest=f.name,
+            default=default,
+            type=lambda s, d=default: _parse_value(s, d),
+            help=f"{docs.get(f.name, '')} (default: {default})",
+        )
+    ns = parser.parse_args(argv)
+    values = vars(ns)
+    try:
+        return SHACConfig(**values)
+    except ValueError as err:
+        parser.error(str(err))
+        raise  # pragma: no cover
+
+
+def _field_docs() -> dict[str, str]:
+    """Field docstrings (the string literal under each field), for ``--help``."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(SHACConfig))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    return docs

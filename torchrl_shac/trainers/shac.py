@@ -1,0 +1,491 @@
+"""SHAC and SHAC-ASAM training: the loop, evaluation, logging and checkpoints.
+
+One epoch, top to bottom (``SHACTrainer.train_epoch``):
+
+1. Take the window's start TensorDict: the last state of the previous window (graph cut), with
+   observations normalised by the statistics frozen for this window.
+2. Roll the stochastic actor out for ``horizon`` steps through the differentiable env
+   (``env.rollout(..., break_when_any_done=False)``); finished worlds reset inside the window.
+3. ``SHACLoss`` gives the actor loss (backpropagated through the rollout) and TD(lambda) targets.
+4. Actor update: Adam (SHAC), or the sharpness-aware two-pass update (SHAC-ASAM): perturb the
+   actor to ``theta + eps``, re-simulate the *same* window (same start state, same exploration
+   noise, same frozen normaliser), and step with that gradient. LookSAM does the second pass
+   only every k-th epoch and reuses the sharpness direction in between.
+5. Critic: ``critic_iterations`` passes over ``critic_minibatches`` shuffled minibatches of the
+   unperturbed window's states and targets; then a Polyak update of the target critic.
+6. Update the observation statistics with the window's raw observations.
+
+SHAC's rollout lives inside the update (it must carry gradients), so TorchRL's collectors, which
+run under ``no_grad``, are not used; the trainer follows TorchRL's Trainer conventions where they
+fit (loggers, ``SoftUpdate``, loss modules, ``state_dict`` checkpoints).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase, ObservationNorm, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+from torchrl.objectives import SoftUpdate
+from torchrl.objectives.utils import ValueEstimators
+
+from torchrl_shac.envs import make_env
+from torchrl_shac.modules import make_shac_actor, make_shac_critic
+from torchrl_shac.objectives import SHACLoss
+from torchrl_shac.optim import ASAM, SAM, LookSAM
+from torchrl_shac.trainers.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_shac.trainers.config import SHACConfig
+from torchrl_shac.trainers.running_stats import RunningMeanStd
+
+__all__ = ["SHACTrainer", "evaluate_policy"]
+
+OBS_NORM_KEY = "observation_norm"
+
+
+def _base_env(env: EnvBase) -> EnvBase:
+    return env.base_env if isinstance(env, TransformedEnv) else env
+
+
+@torch.no_grad()
+def evaluate_policy(env: EnvBase, policy, *, max_steps: int | None = None) -> torch.Tensor:
+    """Return of the first episode of every world, with the policy's deterministic actions.
+
+    Args:
+        env: a (possibly transformed) batched env; it is reset first.
+        policy: a TensorDict module writing ``"action"``.
+
+    Keyword Args:
+        max_steps: steps to run (default: the base env's ``episode_length``).
+
+    Returns:
+        A float tensor ``[num_envs]`` of undiscounted episode returns.
+    """
+    base = _base_env(env)
+    steps = max_steps if max_steps is not None else getattr(base, "episode_length", 1000)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        ret = torch.zeros(env.batch_size, device=env.device)
+        alive = torch.ones(env.batch_size, dtype=torch.bool, device=env.device)
+        for _ in range(steps):
+            td = env.step(policy(td))
+            ret += torch.where(alive, td["next", "reward"].squeeze(-1), torch.zeros_like(ret))
+            alive &= ~td["next", "done"].squeeze(-1)
+            if not alive.any():
+                break
+            td = step_mdp(td)
+    return ret
+
+
+class SHACTrainer:
+    """Trains a SHAC (``optimizer="adam"``) or SHAC-ASAM (``"asam"``, ``"sam"``, ``"looksam"``) policy.
+
+    Args:
+        config: the run's :class:`SHACConfig`.
+
+    Keyword Args:
+        env: a differentiable batched env to train on (default: ``make_env(config.env, ...)``).
+        eval_env: a batched env for deterministic evaluation (default: a no-grad copy of the env
+            with ``config.eval_envs`` worlds).
+
+    Examples:
+        >>> from torchrl_shac.trainers import SHACConfig, SHACTrainer
+        >>> cfg = SHACConfig.for_env("cartpole_swingup", num_envs=4, horizon=4, epochs=2, eval_envs=2,
+        ...                          critic_minibatches=2, logger="none", progress_bar=False,
+        ...                          out_dir="/tmp/torchrl_shac_doctest", resume=False)
+        >>> summary = SHACTrainer(cfg).train()
+        >>> summary["epochs"], summary["env_steps"]
+        (2, 32)
+    """
+
+    def __init__(self, config: SHACConfig, *, env: EnvBase | None = None, eval_env: EnvBase | None = None) -> None:
+        config.validate()
+        self.config = cfg = config
+        self.device = torch.device(cfg.device)
+        torch.manual_seed(cfg.seed)
+        self.out_dir = Path(cfg.out_dir)
+        base = env if env is not None else make_env(
+            cfg.env, num_envs=cfg.num_envs, device=cfg.device, seed=cfg.seed, **cfg.env_kwargs
+        )
+        obs_dim = base.observation_spec["observation"].shape[-1]
+        act_dim = base.action_spec.shape[-1]
+        self.obs_rms = RunningMeanStd(obs_dim).to(self.device)
+        self.obs_norm = self._make_obs_norm(obs_dim)
+        self.env = TransformedEnv(base, self.obs_norm)
+        eval_base = eval_env if eval_env is not None else make_env(
+            cfg.env, num_envs=cfg.eval_envs, device=cfg.device, seed=cfg.seed + 1, requires_grad=False,
+            **cfg.env_kwargs,
+        )
+        self.eval_obs_norm = self._make_obs_norm(obs_dim)
+        self.eval_env = TransformedEnv(eval_base, self.eval_obs_norm)
+
+        self.actor = make_shac_actor(obs_dim, act_dim, cfg.actor_hidden, obs_key=OBS_NORM_KEY,
+                                     init_log_std=cfg.init_log_std).to(self.device)
+        critic = make_shac_critic(obs_dim, cfg.critic_hidden, obs_key=OBS_NORM_KEY).to(self.device)
+        self.loss = SHACLoss(self.actor, critic).to(self.device)
+        self.loss.make_value_estimator(ValueEstimators.TDLambda, gamma=cfg.gamma, lmbda=cfg.lmbda)
+        self.target_updater = SoftUpdate(self.loss, tau=1.0 - cfg.target_critic_alpha)
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = [p for n, p in self.loss.named_parameters() if n.startswith("critic_network_params")]
+        self.actor_opt = self._make_actor_optimizer()
+        self.critic_opt = torch.optim.Adam(self.critic_params, lr=cfg.critic_lr, betas=cfg.betas)
+        self.logger = self._make_logger()
+
+        self.epoch = 0
+        self.env_steps = 0
+        self.wall_clock = 0.0
+        self.best_eval_reward = -math.inf
+        self.initial_eval_reward: float | None = None
+        self.last_eval_reward: float | None = None
+        self.skipped_updates = 0
+        self.history: list[dict[str, float]] = []
+        self._carried: TensorDictBase | None = None
+        self._ep_return = torch.zeros(cfg.num_envs, device=self.device)
+        self._recent_returns: list[float] = []
+
+    # ------------------------------------------------------------------ construction helpers
+    def _make_obs_norm(self, obs_dim: int) -> ObservationNorm:
+        return ObservationNorm(
+            loc=torch.zeros(obs_dim, device=self.device),
+            scale=torch.ones(obs_dim, device=self.device),
+            in_keys=["observation"],
+            out_keys=[OBS_NORM_KEY],
+            standard_normal=True,
+        )
+
+    def _make_actor_optimizer(self) -> torch.optim.Optimizer:
+        cfg = self.config
+        kw = dict(lr=cfg.actor_lr, betas=cfg.betas)
+        if cfg.optimizer == "adam":
+            return torch.optim.Adam(self.actor_params, **kw)
+        if cfg.optimizer == "sam":
+            return SAM(self.actor_params, torch.optim.Adam, rho=cfg.rho, **kw)
+        if cfg.optimizer == "asam":
+            return ASAM(self.actor_params, torch.optim.Adam, rho=cfg.rho, eta=cfg.eta, **kw)
+        return LookSAM(self.actor_params, torch.optim.Adam, rho=cfg.rho, adaptive=True, eta=cfg.eta,
+                       k=cfg.looksam_k, alpha=cfg.looksam_alpha, **kw)
+
+    def _make_logger(self):
+        cfg = self.config
+        if cfg.logger == "none":
+            return None
+        name = f"{cfg.env}_{cfg.optimizer}_s{cfg.seed}"
+        if cfg.logger == "csv":
+            from torchrl.record.loggers.csv import CSVLogger
+
+            return CSVLogger(exp_name=name, log_dir=str(self.out_dir / "logs"))
+        if cfg.logger == "tensorboard":
+            from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+            return TensorboardLogger(exp_name=name, log_dir=str(self.out_dir / "logs"))
+        import os
+
+        from torchrl.record.loggers.wandb import WandbLogger
+
+        offline = os.environ.get("WANDB_MODE", "offline") == "offline"
+        return WandbLogger(exp_name=name, offline=offline, save_dir=str(self.out_dir), project=cfg.wandb_project)
+
+    # ------------------------------------------------------------------ state helpers
+    def _sync_obs_norm(self) -> None:
+        if not self.config.obs_norm:
+            return
+        mean, std = self.obs_rms.mean.to(torch.float32), self.obs_rms.std()
+        for t in (self.obs_norm, self.eval_obs_norm):
+            t.loc.copy_(mean)
+            t.scale.copy_(std)
+
+    def _rng_state(self) -> dict[str, Any]:
+        state = {"torch": torch.get_rng_state(), "env": _base_env(self.env)._generator.get_state()}
+        if self.device.type == "cuda":
+            state["cuda"] = torch.cuda.get_rng_state(self.device)
+        return state
+
+    def _set_rng_state(self, state: dict[str, Any]) -> None:
+        torch.set_rng_state(state["torch"])
+        _base_env(self.env)._generator.set_state(state["env"])
+        if "cuda" in state:
+            torch.cuda.set_rng_state(state["cuda"], self.device)
+
+    def _window_start(self) -> TensorDictBase:
+        if self._carried is None:
+            self._carried = self.env.reset()
+        # re-normalise the carried observation with this window's (frozen) statistics
+        return self.obs_norm(self._carried.clone(False))
+
+    def _rollout(self, start: TensorDictBase) -> TensorDictBase:
+        with set_exploration_type(ExplorationType.RANDOM):
+            return self.env.rollout(
+                self.config.horizon, self.actor, tensordict=start, auto_reset=False, break_when_any_done=False
+            )
+
+    def _set_lr(self) -> float:
+        cfg = self.config
+        frac = self.epoch / cfg.epochs if cfg.lr_schedule == "linear" else 0.0
+        actor_lr = cfg.actor_lr + (cfg.min_lr - cfg.actor_lr) * frac
+        critic_lr = cfg.critic_lr + (cfg.min_lr - cfg.critic_lr) * frac
+        for g in self.actor_opt.param_groups:
+            g["lr"] = actor_lr
+        for g in self.critic_opt.param_groups:
+            g["lr"] = critic_lr
+        return actor_lr
+
+    def _clip(self, params) -> torch.Tensor:
+        max_norm = self.config.grad_norm if self.config.grad_norm is not None else math.inf
+        return torch.nn.utils.clip_grad_norm_(params, max_norm)
+
+    # ------------------------------------------------------------------ one epoch
+    def _actor_update(self, start: TensorDictBase, rng: dict[str, Any], loss_actor: torch.Tensor) -> dict[str, float]:
+        opt = self.actor_opt
+        opt.zero_grad(set_to_none=True)
+        loss_actor.backward()
+        metrics: dict[str, float] = {}
+        if isinstance(opt, SAM) and not (isinstance(opt, LookSAM) and not opt.needs_ascent()):
+            first_norm = self._clip(self.actor_params)
+            if not torch.isfinite(first_norm):
+                return self._skip_update(metrics)
+            opt.first_step(zero_grad=True)
+            self._set_rng_state(rng)  # the same exploration noise and resets as the first pass
+            with torch.enable_grad():
+                perturbed = self._rollout(start)
+                loss_perturbed = self.loss.loss_actor(perturbed)
+                loss_perturbed.backward()
+            grad_norm = self._clip(self.actor_params)
+            if not torch.isfinite(grad_norm):
+                opt.second_step(zero_grad=True)  # restores theta; no update is applied below
+                return self._skip_update(metrics, restored=True)
+            opt.second_step(zero_grad=False)
+            metrics["loss_actor_perturbed"] = float(loss_perturbed.detach())
+            metrics["perturbation_norm"] = float(opt.last_perturbation_norm)
+        else:
+            grad_norm = self._clip(self.actor_params)
+            if not torch.isfinite(grad_norm):
+                return self._skip_update(metrics)
+            if isinstance(opt, LookSAM):
+                opt.reuse_step()
+            else:
+                opt.step()
+        metrics["actor_grad_norm"] = float(grad_norm)
+        return metrics
+
+    def _skip_update(self, metrics: dict[str, float], restored: bool = False) -> dict[str, float]:
+        self.actor_opt.zero_grad(set_to_none=True)
+        self.skipped_updates += 1
+        metrics["actor_grad_norm"] = float("nan")
+        return metrics
+
+    def _fit_critic(self, data: TensorDictBase) -> float:
+        cfg = self.config
+        flat = data.reshape(-1)
+        n = flat.shape[0]
+        size = n // cfg.critic_minibatches
+        last = 0.0
+        for _ in range(cfg.critic_iterations):
+            perm = torch.randperm(n, device=self.device)
+            total = 0.0
+            for b in range(cfg.critic_minibatches):
+                batch = flat[perm[b * size:(b + 1) * size]]
+                self.critic_opt.zero_grad(set_to_none=True)
+                loss = self.loss.loss_value(batch)
+                loss.backward()
+                for p in self.critic_params:
+                    if p.grad is not None:
+                        torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
+                self._clip(self.critic_params)
+                self.critic_opt.step()
+                total += float(loss.detach())
+            last = total / cfg.critic_minibatches
+        return last
+
+    def _track_episodes(self, rollout: TensorDictBase) -> None:
+        reward = rollout["next", "reward"].detach().squeeze(-1)
+        done = rollout["next", "done"].squeeze(-1)
+        for t in range(reward.shape[1]):
+            self._ep_return += reward[:, t]
+            if done[:, t].any():
+                self._recent_returns.extend(self._ep_return[done[:, t]].tolist())
+                self._ep_return = torch.where(done[:, t], torch.zeros_like(self._ep_return), self._ep_return)
+        self._recent_returns = self._recent_returns[-100:]
+
+    def _carry(self, rollout: TensorDictBase) -> None:
+        nxt = step_mdp(rollout[..., -1]).detach()
+        done = nxt.get("done")
+        if done.any():
+            nxt.set("_reset", done.clone())
+            nxt = self.env.reset(nxt)
+            nxt.exclude("_reset", inplace=True)
+        self._carried = nxt
+
+    def train_epoch(self) -> dict[str, float]:
+        """One SHAC / SHAC-ASAM epoch (see the module docstring); returns its metrics."""
+        cfg = self.config
+        t0 = time.perf_counter()
+        actor_lr = self._set_lr()
+        start = self._window_start()
+        rng = self._rng_state()
+        rollout = self._rollout(start)
+        loss_td = self.loss(rollout)
+        metrics = self._actor_update(start, rng, loss_td["loss_actor"])
+        data = rollout.detach()
+        metrics["loss_value"] = self._fit_critic(data)
+        self.target_updater.step()
+        if cfg.obs_norm:
+            self.obs_rms.update(data["observation"])
+            self._sync_obs_norm()
+        self._track_episodes(data)
+        self._carry(rollout)
+        self.epoch += 1
+        self.env_steps += cfg.num_envs * cfg.horizon
+        dt = time.perf_counter() - t0
+        self.wall_clock += dt
+        metrics.update(
+            loss_actor=float(loss_td["loss_actor"].detach()),
+            reward_mean=float(loss_td["reward_mean"]),
+            value_target_mean=float(loss_td["value_target_mean"]),
+            actor_lr=actor_lr,
+            epoch_time_s=dt,
+            env_steps_per_s=cfg.num_envs * cfg.horizon / dt,
+        )
+        if self._recent_returns:
+            metrics["train_episode_reward"] = sum(self._recent_returns) / len(self._recent_returns)
+        return metrics
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self) -> float:
+        """Mean deterministic episode return over ``eval_envs`` worlds (fixed evaluation seed)."""
+        _base_env(self.eval_env).set_seed(self.config.seed + 10_000)
+        return float(evaluate_policy(self.eval_env, self.actor).mean())
+
+    # ------------------------------------------------------------------ checkpoints
+    @property
+    def checkpoint_path(self) -> Path:
+        """``out_dir/checkpoints/last.pt``."""
+        return self.out_dir / "checkpoints" / "last.pt"
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue the run exactly (on the same device)."""
+        return {
+            "config": self.config.to_dict(),
+            "actor": self.actor.state_dict(),
+            "loss": self.loss.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "obs_rms": self.obs_rms.state_dict(),
+            "epoch": self.epoch,
+            "env_steps": self.env_steps,
+            "wall_clock": self.wall_clock,
+            "best_eval_reward": self.best_eval_reward,
+            "initial_eval_reward": self.initial_eval_reward,
+            "last_eval_reward": self.last_eval_reward,
+            "skipped_updates": self.skipped_updates,
+            "history": self.history,
+            "carried": None if self._carried is None else self._carried.detach().clone(),
+            "ep_return": self._ep_return.clone(),
+            "recent_returns": list(self._recent_returns),
+            "rng": self._rng_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` (e.g. from :func:`load_checkpoint`)."""
+        self.actor.load_state_dict(state["actor"])
+        self.loss.load_state_dict(state["loss"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.obs_rms.load_state_dict(state["obs_rms"])
+        self._sync_obs_norm()
+        for k in ("epoch", "env_steps", "wall_clock", "best_eval_reward", "initial_eval_reward",
+                  "last_eval_reward", "skipped_updates", "history"):
+            setattr(self, k, state[k])
+        self._carried = None if state["carried"] is None else state["carried"].to(self.device)
+        self._ep_return = state["ep_return"].to(self.device)
+        self._recent_returns = list(state["recent_returns"])
+        self._set_rng_state(state["rng"])
+
+    def save(self, path: str | Path | None = None) -> Path:
+        """Write a resumable checkpoint (default :attr:`checkpoint_path`)."""
+        return save_checkpoint(self.state_dict(), path or self.checkpoint_path)
+
+    def _save_best(self, reward: float) -> None:
+        if reward > self.best_eval_reward:
+            self.best_eval_reward = reward
+            save_checkpoint(
+                {"actor": self.actor.state_dict(), "obs_rms": self.obs_rms.state_dict(), "eval_reward": reward,
+                 "epoch": self.epoch, "config": self.config.to_dict()},
+                self.out_dir / "checkpoints" / "best_policy.pt",
+            )
+
+    # ------------------------------------------------------------------ the loop
+    def _log(self, metrics: dict[str, float]) -> None:
+        if self.logger is None:
+            return
+        for k, v in metrics.items():
+            if isinstance(v, (int, float)) and math.isfinite(v):
+                self.logger.log_scalar(k, v, step=self.env_steps)
+
+    def train(self) -> dict[str, Any]:
+        """Run (or resume) the configured epochs; return and write ``out_dir/summary.json``."""
+        cfg = self.config
+        if cfg.resume and self.checkpoint_path.is_file():
+            self.load_state_dict(load_checkpoint(self.checkpoint_path, map_location=self.device))
+        if self.initial_eval_reward is None:
+            self.initial_eval_reward = self.last_eval_reward = self.evaluate()
+            self._save_best(self.initial_eval_reward)
+        bar = None
+        if cfg.progress_bar:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=cfg.epochs, initial=self.epoch, desc=f"{cfg.env} {cfg.optimizer}", dynamic_ncols=True)
+        try:
+            while self.epoch < cfg.epochs:
+                metrics = self.train_epoch()
+                last = self.epoch == cfg.epochs
+                if last or (cfg.eval_interval and self.epoch % cfg.eval_interval == 0):
+                    self.last_eval_reward = metrics["eval_reward"] = self.evaluate()
+                    self._save_best(self.last_eval_reward)
+                if self.epoch % cfg.log_interval == 0 or last:
+                    self._log({**metrics, "env_steps": self.env_steps, "wall_clock_s": self.wall_clock})
+                    self.history.append({"epoch": self.epoch, "env_steps": self.env_steps,
+                                         "wall_clock_s": self.wall_clock,
+                                         **{k: v for k, v in metrics.items() if k in (
+                                             "train_episode_reward", "eval_reward", "loss_actor", "loss_value")}})
+                if self.epoch % cfg.checkpoint_interval == 0 or last:
+                    self.save()
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(reward=f"{metrics.get('train_episode_reward', metrics['reward_mean']):.1f}",
+                                    eval=f"{self.last_eval_reward:.1f}", sps=f"{metrics['env_steps_per_s']:.0f}")
+        except KeyboardInterrupt:
+            self.save()
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+        return self.write_summary()
+
+    def write_summary(self) -> dict[str, Any]:
+        """``out_dir/summary.json``: rewards, env steps, wall clock and the config."""
+        summary = {
+            "env": self.config.env,
+            "optimizer": self.config.optimizer,
+            "seed": self.config.seed,
+            "epochs": self.epoch,
+            "env_steps": self.env_steps,
+            "wall_clock_s": self.wall_clock,
+            "time_per_epoch_s": self.wall_clock / max(self.epoch, 1),
+            "initial_eval_reward": self.initial_eval_reward,
+            "final_eval_reward": self.last_eval_reward,
+            "best_eval_reward": self.best_eval_reward,
+            "train_episode_reward": (sum(self._recent_returns) / len(self._recent_returns)
+                                     if self._recent_returns else None),
+            "skipped_updates": self.skipped_updates,
+            "nonfinite_resets": getattr(_base_env(self.env), "num_nonfinite_resets", 0),
+            "device": str(self.device),
+            "config": self.config.to_dict(),
+        }
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        return summary
