@@ -259,7 +259,24 @@ def test_params_stay_through_auto_reset():
     env.set_physics_params(gravity=4.0)
     with torch.no_grad():
         r = env.rollout(7, break_when_any_done=False)
-    assert (r["params", "gravity"] == 4.0).all()
+        assert (r["params", "gravity"] == 4.0).all()
+        td = env.reset()
+        td["params", "gravity"] = torch.tensor([1.0, 2.0, 3.0])
+        r = env.rollout(7, break_when_any_done=False, tensordict=td, auto_reset=False)
+    assert r["next", "done"][:, 2].all(), "the worlds auto-reset inside the rollout"
+    assert r["params", "gravity"].tolist() == [[1.0] * 7, [2.0] * 7, [3.0] * 7]
+    assert env.reset()["params", "gravity"].tolist() == [4.0] * N, "a full reset restores the defaults"
+
+
+def test_reset_through_transformed_env_honours_params():
+    from torchrl.envs import ObservationNorm, TransformedEnv
+
+    env = TransformedEnv(_env(), ObservationNorm(loc=torch.zeros(5), scale=torch.ones(5), in_keys=["observation"],
+                                                 out_keys=["obs_n"], standard_normal=True))
+    check_env_specs(env)
+    td = env.reset()
+    td["params", "gravity"] = torch.tensor([1.0, 2.0, 3.0])
+    assert env.reset(td)["params", "gravity"].tolist() == [1.0, 2.0, 3.0]
 
 
 if __name__ == "__main__":

@@ -17,8 +17,9 @@ The contract, in one place:
   a tape-free fast path.
 * **Resets.** Full and partial (``"_reset"`` mask) resets sample stochastic initial states from the
   env's own ``torch.Generator``; worlds that are not reset keep their tensors (and graph). Physics
-  parameters carried in the reset TensorDict are kept; missing ones take the env's current defaults
-  (the nominal values, or those given to :meth:`set_physics_params`).
+  parameters given in the reset TensorDict are used; otherwise a full reset takes the env's
+  defaults (the nominal values, or those given to :meth:`set_physics_params`) and a partial reset
+  (TorchRL's auto-reset) keeps each world's parameters of the last step.
 * **Non-finite safety.** A world whose state, observation or reward becomes NaN/inf keeps its
   previous (finite) state, gets reward 0 and ``terminated=True`` (so TorchRL resets it), is flagged
   in ``("info", "nonfinite")`` and counted in :attr:`num_nonfinite_resets`; its gradients are zeroed
@@ -133,6 +134,7 @@ class WarpEnv(EnvBase):
         self._default_params = {
             k: torch.full((num_envs,), v, dtype=torch.float32, device=dev) for k, v in self._nominal_params.items()
         }
+        self._last_params: dict[str, torch.Tensor] = {}
         self._generator = torch.Generator(device=dev)
         self._build()
         self._make_specs()
@@ -274,6 +276,9 @@ class WarpEnv(EnvBase):
             shape=(n,),
             device=dev,
         )
+        # state and params are inputs of the step too: TorchRL then hands them to ``_reset`` (also through
+        # a TransformedEnv), so partial resets keep each world's parameters (as Brax does for its state)
+        self.state_spec = Composite(state=state.clone(), params=params.clone(), shape=(n,), device=dev)
         self.action_spec = Bounded(-1.0, 1.0, shape=(n, self.action_dim), dtype=torch.float32, device=dev)
         self.reward_spec = Unbounded(shape=(n, 1), dtype=torch.float32, device=dev)
         self.full_done_spec = Composite(
@@ -353,6 +358,7 @@ class WarpEnv(EnvBase):
             next_state = {k: torch.where(keep, v, s.detach()) for (k, v), s in zip(next_state.items(), states)}
             aux = {k: torch.where(keep, v, torch.zeros_like(v)) for k, v in aux.items()}
         param_map = dict(zip(self._nominal_params, params))
+        self._last_params = param_map
         full = {**next_state, **aux}
         obs = self._compute_observation(full, action, param_map)
         reward = self._compute_reward(obs, full, action, param_map)
@@ -389,12 +395,16 @@ class WarpEnv(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         n, dev = self.num_envs, self.device
         mask = None
-        if tensordict is not None and "_reset" in tensordict.keys():
+        masked = tensordict is not None and "_reset" in tensordict.keys()
+        if masked:
             mask = tensordict.get("_reset").reshape(n)
             if bool(mask.all()):
                 mask = None
+        # a world keeps its parameters through a partial (auto-)reset: TorchRL strips all but the
+        # reset keys from the reset tensordict there, so the env remembers the last step's values
+        fallback = self._last_params if masked and self._last_params else self._default_params
         params = {}
-        for k, default in self._default_params.items():
+        for k, default in fallback.items():
             given = None if tensordict is None else tensordict.get(("params", k), None)
             params[k] = default.clone() if given is None else self._validated_param(k, given)
         init = self._sample_initial_state(n, self._generator)
