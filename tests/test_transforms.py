@@ -247,6 +247,24 @@ class TestNoisyActionTransform:
         with pytest.raises(ValueError, match="executed_action_key"):
             NoisyActionTransform(0.1, executed_action_key="action")
 
+    def test_per_world_noise_strength(self):
+        """A 1-D noise_strength gives every world its own lam (a whole sweep in one rollout)."""
+        lam = torch.tensor([0.0, 0.5, 1.0])
+        t = NoisyActionTransform(lam, seed=0)
+        a = torch.full((3, 2), 0.4, requires_grad=True)
+        out = t.inv(TensorDict({"action": a}, [3]))["action"]
+        assert torch.equal(out[0], a[0].detach())
+        assert not torch.allclose(out[1], a[1].detach())
+        (g,) = torch.autograd.grad(out.sum(), a)
+        torch.testing.assert_close(g, (1 - lam).unsqueeze(-1).expand(3, 2))
+        ref = NoisyActionTransform(0.5, seed=0)
+        for bad in (torch.tensor([0.1, 1.5]), torch.tensor([[0.1]] * 2), torch.tensor([float("nan"), 0.1])):
+            with pytest.raises(ValueError, match="noise_strength"):
+                NoisyActionTransform(bad)
+        with pytest.raises(ValueError, match="worlds"):
+            NoisyActionTransform(torch.tensor([0.1, 0.2])).inv(TensorDict({"action": torch.zeros(3, 1)}, [3]))
+        assert ref.noise_strength == 0.5
+
     def test_noise_stays_in_the_box(self):
         low = torch.tensor([-2.0, 0.0, -0.5])
         high = torch.tensor([2.0, 0.1, 3.0])

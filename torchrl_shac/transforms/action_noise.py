@@ -20,14 +20,19 @@ from torchrl.envs.transforms import Transform
 __all__ = ["NoisyActionTransform"]
 
 
-def _validate_noise_strength(value: float | torch.Tensor) -> float:
-    """``value`` as a float in ``[0, 1]``, or a ``TypeError``/``ValueError`` naming ``noise_strength``."""
-    if isinstance(value, torch.Tensor):
-        if value.numel() != 1:
+def _validate_noise_strength(value: float | torch.Tensor) -> float | torch.Tensor:
+    """``value`` as a float in ``[0, 1]`` (or a 1-D float tensor of such values, one per world), or a
+    ``TypeError``/``ValueError`` naming ``noise_strength``."""
+    if isinstance(value, torch.Tensor) and value.numel() != 1:
+        if value.ndim != 1 or not value.dtype.is_floating_point:
             raise ValueError(
-                f"noise_strength must be a scalar in [0, 1], got a tensor of shape {tuple(value.shape)}; "
-                "pass a float such as noise_strength=0.1."
+                f"noise_strength must be a float in [0, 1] or a 1-D float tensor with one value per world, got a "
+                f"tensor of shape {tuple(value.shape)} and dtype {value.dtype}."
             )
+        if torch.isnan(value).any() or (value < 0).any() or (value > 1).any():
+            raise ValueError("noise_strength must lie in [0, 1] (0: no noise, 1: pure noise) for every world.")
+        return value.detach().clone()
+    if isinstance(value, torch.Tensor):
         value = value.item()
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(
@@ -80,7 +85,8 @@ class NoisyActionTransform(Transform):
       action spec has other bounds, a ``UserWarning`` says so once (pass the env's bounds).
 
     Args:
-        noise_strength: ``lam`` in ``[0, 1]``; can be changed between episodes through the
+        noise_strength: ``lam`` in ``[0, 1]``, or a 1-D tensor with one ``lam`` per world (leading
+            batch dim of the action); can be changed between episodes through the
             :attr:`noise_strength` property.
 
     Keyword Args:
@@ -128,7 +134,7 @@ class NoisyActionTransform(Transform):
 
     def __init__(
         self,
-        noise_strength: float,
+        noise_strength: float | torch.Tensor,
         *,
         in_keys_inv: NestedKey | Sequence[NestedKey] = ("action",),
         out_keys_inv: NestedKey | Sequence[NestedKey] | None = None,
@@ -192,12 +198,16 @@ class NoisyActionTransform(Transform):
 
     # ------------------------------------------------------------------ public API
     @property
-    def noise_strength(self) -> float:
-        """``lam`` in ``[0, 1]``; assignable (validated), e.g. between evaluation episodes."""
+    def noise_strength(self) -> float | torch.Tensor:
+        """``lam`` in ``[0, 1]``; assignable (validated), e.g. between evaluation episodes.
+
+        A 1-D tensor gives each world (the leading batch dim of the action) its own ``lam``, so that
+        a whole noise sweep runs as one batched rollout.
+        """
         return self._noise_strength
 
     @noise_strength.setter
-    def noise_strength(self, value: float) -> None:
+    def noise_strength(self, value: float | torch.Tensor) -> None:
         self._noise_strength = _validate_noise_strength(value)
 
     @property
@@ -250,7 +260,14 @@ class NoisyActionTransform(Transform):
         low, high = self._bounds_for(action)
         clipped = torch.clamp(action, low, high)
         lam = self._noise_strength
-        if lam == 0.0:
+        if isinstance(lam, torch.Tensor):
+            if lam.shape[0] != action.shape[0]:
+                raise ValueError(
+                    f"a per-world noise_strength has {lam.shape[0]} entries but the action batch has "
+                    f"{action.shape[0]} worlds."
+                )
+            lam = lam.to(device=action.device, dtype=action.dtype).view(-1, *([1] * (action.dim() - 1)))
+        elif lam == 0.0:
             return clipped
         gen = self._get_generator(action.device)
         u = torch.rand(action.shape, generator=gen, device=gen.device, dtype=action.dtype)
@@ -347,6 +364,6 @@ class NoisyActionTransform(Transform):
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(noise_strength={self._noise_strength}, in_keys_inv={self.in_keys_inv}, "
+            f"{type(self).__name__}(noise_strength={self._noise_strength!r}, in_keys_inv={self.in_keys_inv}, "
             f"low={self.low.tolist()}, high={self.high.tolist()}, executed_action_key={self.executed_action_key!r})"
         )
