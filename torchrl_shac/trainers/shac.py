@@ -369,6 +369,7 @@ class SHACTrainer:
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue the run exactly (on the same device)."""
         return {
+            "algorithm": "shac",
             "config": self.config.to_dict(),
             "actor": self.actor.state_dict(),
             "loss": self.loss.state_dict(),
@@ -413,7 +414,8 @@ class SHACTrainer:
         if reward > self.best_eval_reward:
             self.best_eval_reward = reward
             save_checkpoint(
-                {"actor": self.actor.state_dict(), "obs_rms": self.obs_rms.state_dict(), "eval_reward": reward,
+                {"algorithm": "shac", "actor": self.actor.state_dict(), "obs_rms": self.obs_rms.state_dict(),
+                 "eval_reward": reward,
                  "epoch": self.epoch, "config": self.config.to_dict()},
                 self.out_dir / "checkpoints" / "best_policy.pt",
             )

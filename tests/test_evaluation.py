@@ -1,0 +1,113 @@
+"""Robustness evaluation on Cartpole (CPU): policy loading, sweeps, sharpness, the study and its CLI."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from torchrl_shac.envs import make_env
+from torchrl_shac.evaluation import (
+    action_noise_sweep,
+    load_policy,
+    physics_sweep,
+    policy_sharpness,
+    robustness_study,
+    summarize,
+)
+from torchrl_shac.evaluation.__main__ import main as cli_main
+from torchrl_shac.trainers import SHACConfig, SHACTrainer, evaluate_policy
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("policy")
+    cfg = SHACConfig.for_env("cartpole_swingup", num_envs=8, horizon=8, epochs=3, eval_envs=4,
+                             critic_minibatches=2, critic_iterations=2, logger="none", progress_bar=False,
+                             out_dir=str(out), eval_interval=0)
+    trainer = SHACTrainer(cfg)
+    trainer.train()
+    return trainer, out / "checkpoints" / "last.pt"
+
+
+def test_loaded_policy_matches_the_trainers_deterministic_policy(trained):
+    trainer, path = trained
+    policy = load_policy(path)
+    env_a = make_env("cartpole_swingup", num_envs=4, seed=5, requires_grad=False)
+    env_b = make_env("cartpole_swingup", num_envs=4, seed=5, requires_grad=False)
+    from torchrl.envs import TransformedEnv
+
+    ret_loaded = evaluate_policy(env_a, policy, max_steps=30)
+    trainer_env = TransformedEnv(env_b, trainer.eval_obs_norm.clone())
+    ret_trainer = evaluate_policy(trainer_env, trainer.actor, max_steps=30)
+    torch.testing.assert_close(ret_loaded, ret_trainer)
+
+
+def test_noise_sweep_zero_noise_equals_plain_evaluation(trained):
+    _, path = trained
+    policy = load_policy(path)
+    sweep = action_noise_sweep("cartpole_swingup", policy, [0.0, 0.3], rollouts=4, seed=2, max_steps=25)
+    assert sweep.shape == (2, 4)
+    plain = evaluate_policy(make_env("cartpole_swingup", num_envs=8, seed=2, requires_grad=False), policy,
+                            max_steps=25)
+    torch.testing.assert_close(sweep[0], plain[:4])
+    assert not torch.equal(sweep[1], plain[4:]), "noise must change the returns"
+
+
+def test_physics_sweep_grid_shape_and_effect(trained):
+    _, path = trained
+    policy = load_policy(path)
+    out = physics_sweep("cartpole_swingup", policy, {"gravity": [0.0, 9.81], "pole_mass": [5.0, 10.0, 20.0]},
+                        rollouts=2, max_steps=20)
+    assert out.shape == (2, 3, 2)
+    assert not torch.allclose(out[0], out[1])
+    with pytest.raises(ValueError, match="contact_mu"):
+        physics_sweep("cartpole_swingup", policy, {"contact_mu": [0.5]}, rollouts=1, max_steps=2)
+
+
+def test_summarize():
+    a = torch.tensor([[1.0, 3.0]])  # one point, two rollouts
+    b = torch.tensor([[5.0, 7.0]])
+    s = summarize([a, b])
+    assert s["mean"].tolist() == [4.0]
+    assert s["std"].item() == pytest.approx(torch.tensor([1.0, 3, 5, 7]).std(unbiased=False).item())
+    assert s["std_of_policy_means"].item() == pytest.approx(2.0)
+
+
+def test_sharpness_is_zero_at_rho_zero_and_adversarial_beats_random(trained):
+    _, path = trained
+    policy = load_policy(path)
+    before = [p.detach().clone() for p in policy.actor.parameters()]
+    zero = policy_sharpness("cartpole_swingup", policy, rho=0.0, horizon=8, warmup=4, num_envs=8, num_random=2,
+                            ascent_steps=1)
+    assert zero["random_worst_increase"] == pytest.approx(0.0, abs=1e-6)
+    assert zero["adversarial_increase"] == pytest.approx(0.0, abs=1e-6)
+    out = policy_sharpness("cartpole_swingup", policy, rho=0.1, horizon=8, warmup=4, num_envs=8, num_random=8,
+                           ascent_steps=2)
+    assert out["adversarial_increase"] > out["random_mean_increase"]
+    assert out["adversarial_increase"] > 0
+    for p, q in zip(policy.actor.parameters(), before):
+        assert torch.equal(p, q), "the policy's weights are restored"
+
+
+def test_robustness_study_and_cli(trained, tmp_path):
+    _, path = trained
+    res = robustness_study("cartpole_swingup", {"SHAC": [path, path]}, tmp_path / "study", rollouts=3,
+                           noise_levels=[0.0, 0.25, 0.5], sharpness_rho=0.05, max_steps=15, progress_bar=False)
+    assert len(res["algorithms"]["SHAC"]["noise"]["mean"]) == 3
+    for name in ["results.json", "report.md", "cartpole_swingup_action_noise.png", "cartpole_swingup_action_noise.csv"]:
+        assert (tmp_path / "study" / name).is_file(), name
+    report = (tmp_path / "study" / "report.md").read_text()
+    assert "Reward vs action noise" in report and "Measured sharpness" in report
+    cli_main(["--env", "cartpole_swingup", "--policy", f"SHAC={path}", "--out", str(tmp_path / "cli"),
+              "--rollouts", "2", "--noise-levels", "0,0.5", "--max-steps", "10", "--sharpness-rho", "-1",
+              "--no-progress-bar"])
+    data = json.loads((tmp_path / "cli" / "results.json").read_text())
+    assert data["noise_levels"] == [0.0, 0.5]
+    with pytest.raises(SystemExit):
+        cli_main(["--env", "cartpole_swingup", "--policy", "no_equals_sign", "--out", str(tmp_path / "x")])
+
+
+if __name__ == "__main__":
+    pytest.main([__file__, "-q"])

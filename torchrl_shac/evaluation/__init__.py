@@ -1,0 +1,26 @@
+"""Robustness evaluation: policy loading, action-noise and physics sweeps, sharpness, figures, reports.
+
+Command line: ``python -m torchrl_shac.evaluation --env ENV --policy LABEL=PATH[,PATH...] ... --out DIR``.
+"""
+
+from torchrl_shac.evaluation.plots import plot_curves, plot_heatmaps
+from torchrl_shac.evaluation.policies import NormalizedPolicy, load_policy, load_shac_policy
+from torchrl_shac.evaluation.sharpness import policy_sharpness
+from torchrl_shac.evaluation.study import DEFAULT_CONTACT_FACTORS, DEFAULT_FRICTION, robustness_study
+from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sweep, physics_sweep, summarize
+
+__all__ = [
+    "NormalizedPolicy",
+    "load_policy",
+    "load_shac_policy",
+    "action_noise_sweep",
+    "physics_sweep",
+    "summarize",
+    "policy_sharpness",
+    "plot_curves",
+    "plot_heatmaps",
+    "robustness_study",
+    "DEFAULT_NOISE_LEVELS",
+    "DEFAULT_FRICTION",
+    "DEFAULT_CONTACT_FACTORS",
+]

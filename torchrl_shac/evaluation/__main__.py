@@ -1,0 +1,54 @@
+"""``python -m torchrl_shac.evaluation``: the robustness study from the command line.
+
+    python -m torchrl_shac.evaluation --env ant --out runs/ant_study \
+        --policy SHAC=runs/ant/shac_s0/checkpoints/best_policy.pt,runs/ant/shac_s1/checkpoints/best_policy.pt \
+        --policy SHAC-ASAM=runs/ant/asam_s0/checkpoints/best_policy.pt --rollouts 100 --device cuda:0
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from torchrl_shac.evaluation.study import DEFAULT_CONTACT_FACTORS, DEFAULT_FRICTION, robustness_study
+from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS
+
+
+def _floats(text: str) -> list[float]:
+    return [float(x) for x in text.replace(",", " ").split()]
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(prog="python -m torchrl_shac.evaluation", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", required=True, help="registered env name")
+    p.add_argument("--policy", action="append", required=True, metavar="LABEL=PATH[,PATH...]",
+                   help="an algorithm label and its checkpoints (one per seed); repeat for each algorithm")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--rollouts", type=int, default=100, help="episodes per point and policy (default 100)")
+    p.add_argument("--noise-levels", type=_floats, default=list(DEFAULT_NOISE_LEVELS))
+    p.add_argument("--friction", type=_floats, default=list(DEFAULT_FRICTION))
+    p.add_argument("--contact-factors", type=_floats, default=list(DEFAULT_CONTACT_FACTORS))
+    p.add_argument("--sharpness-rho", type=float, default=0.05, help="negative to skip the sharpness measurement")
+    p.add_argument("--max-steps", type=int, default=None, help="episode steps (default: the env's)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress-bar", action="store_true")
+    args = p.parse_args(argv)
+    policies = {}
+    for spec in args.policy:
+        if "=" not in spec:
+            p.error(f"--policy {spec!r}: expected LABEL=PATH[,PATH...], e.g. SHAC=runs/shac/checkpoints/best_policy.pt")
+        label, paths = spec.split("=", 1)
+        policies[label] = [x for x in paths.split(",") if x]
+    if args.rollouts < 1:
+        p.error("--rollouts must be >= 1")
+    return robustness_study(
+        args.env, policies, args.out, rollouts=args.rollouts, noise_levels=args.noise_levels,
+        friction=args.friction, contact_factors=args.contact_factors,
+        sharpness_rho=None if args.sharpness_rho < 0 else args.sharpness_rho, device=args.device, seed=args.seed,
+        max_steps=args.max_steps, progress_bar=not args.no_progress_bar,
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,182 @@
+"""The paper's robustness study for a set of trained policies: sweeps, figures, a Markdown report."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torchrl_shac.envs import get_env_class
+from torchrl_shac.evaluation.plots import plot_curves, plot_heatmaps
+from torchrl_shac.evaluation.policies import load_policy
+from torchrl_shac.evaluation.sharpness import policy_sharpness
+from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sweep, physics_sweep, summarize
+
+__all__ = ["robustness_study", "DEFAULT_CONTACT_FACTORS", "DEFAULT_FRICTION"]
+
+#: ke and kd are swept as these multiples of the env's nominal values.
+DEFAULT_CONTACT_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0)
+#: Coulomb friction coefficients of the friction sweep.
+DEFAULT_FRICTION = (0.25, 0.5, 0.75, 1.0, 1.25, 1.5)
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="robustness study", dynamic_ncols=True)
+
+
+def robustness_study(
+    env_name: str,
+    policies: Mapping[str, Sequence[str | Path]],
+    out_dir: str | Path,
+    *,
+    rollouts: int = 100,
+    noise_levels: Sequence[float] = DEFAULT_NOISE_LEVELS,
+    friction: Sequence[float] | None = DEFAULT_FRICTION,
+    contact_factors: Sequence[float] | None = DEFAULT_CONTACT_FACTORS,
+    sharpness_rho: float | None = 0.05,
+    device: str | torch.device = "cpu",
+    seed: int = 0,
+    max_steps: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    progress_bar: bool = True,
+) -> dict[str, Any]:
+    """Run every sweep for every policy and write ``results.json``, CSVs, PNGs and ``report.md``.
+
+    Args:
+        env_name: registered env name.
+        policies: ``{algorithm label: [checkpoint paths, one per seed]}``.
+        out_dir: output directory.
+
+    Keyword Args:
+        rollouts: episodes per sweep point and policy (the paper: 100).
+        noise_levels: action-noise strengths.
+        friction: ``contact_mu`` values (skipped for envs without contact).
+        contact_factors: multiples of the nominal ke and kd for the heatmaps (skipped without contact).
+        sharpness_rho: radius of the sharpness measurement (``None`` skips it).
+        device, seed, max_steps, env_kwargs: simulation settings.
+        progress_bar: show a tqdm bar.
+
+    Returns:
+        The results dict (also in ``out_dir/results.json``).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    nominal = get_env_class(env_name)(num_envs=1, device="cpu", requires_grad=False,
+                                      **(env_kwargs or {})).nominal_params
+    has_contact = "contact_mu" in nominal
+    kw = dict(rollouts=rollouts, device=device, seed=seed, max_steps=max_steps, env_kwargs=env_kwargs)
+    n_jobs = sum(len(p) for p in policies.values()) * (1 + 2 * has_contact + (sharpness_rho is not None))
+    bar = _progress(n_jobs, progress_bar)
+    raw: dict[str, dict[str, list]] = {a: {"noise": [], "friction": [], "contact": [], "sharpness": []}
+                                       for a in policies}
+    ke = [f * nominal["contact_ke"] for f in contact_factors] if has_contact and contact_factors else []
+    kd = [f * nominal["contact_kd"] for f in contact_factors] if has_contact and contact_factors else []
+    for algo, paths in policies.items():
+        for path in paths:
+            policy = load_policy(path, device)
+            raw[algo]["noise"].append(action_noise_sweep(env_name, policy, noise_levels, **kw))
+            if bar is not None:
+                bar.update(1)
+            if has_contact and friction:
+                raw[algo]["friction"].append(physics_sweep(env_name, policy, {"contact_mu": friction}, **kw))
+                if bar is not None:
+                    bar.update(1)
+            if ke:
+                raw[algo]["contact"].append(physics_sweep(env_name, policy, {"contact_ke": ke, "contact_kd": kd}, **kw))
+                if bar is not None:
+                    bar.update(1)
+            if sharpness_rho is not None:
+                raw[algo]["sharpness"].append(policy_sharpness(env_name, policy, rho=sharpness_rho, device=device,
+                                                               seed=seed, env_kwargs=env_kwargs))
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+
+    results: dict[str, Any] = {"env": env_name, "rollouts": rollouts, "policies": {a: [str(p) for p in ps]
+                                                                                  for a, ps in policies.items()},
+                               "noise_levels": list(noise_levels), "friction": list(friction or []) if has_contact
+                               else [], "ke": ke, "kd": kd, "algorithms": {}}
+    figures = {}
+    noise_curves, friction_curves, heat = {}, {}, {}
+    for algo, r in raw.items():
+        entry: dict[str, Any] = {}
+        s = summarize(r["noise"])
+        noise_curves[algo] = s
+        entry["noise"] = {k: v.tolist() for k, v in s.items()}
+        if r["friction"]:
+            s = summarize([t.reshape(len(friction), -1) for t in r["friction"]])
+            friction_curves[algo] = s
+            entry["friction"] = {k: v.tolist() for k, v in s.items()}
+        if r["contact"]:
+            s = summarize(r["contact"])
+            heat[algo] = s["mean"]
+            entry["contact"] = {k: v.tolist() for k, v in s.items()}
+        if r["sharpness"]:
+            keys = ["base_loss", "random_mean_increase", "random_worst_increase", "adversarial_increase"]
+            entry["sharpness"] = {k: sum(d[k] for d in r["sharpness"]) / len(r["sharpness"]) for k in keys}
+            entry["sharpness"]["per_policy"] = r["sharpness"]
+        results["algorithms"][algo] = entry
+    figures["noise"] = plot_curves(noise_curves, noise_levels, xlabel="noise strength $\\lambda$",
+                                   title=f"{env_name}: action noise", path=out / f"{env_name}_action_noise.png")
+    if friction_curves:
+        figures["friction"] = plot_curves(friction_curves, friction, xlabel="Coulomb friction $\\mu$",
+                                          title=f"{env_name}: friction", path=out / f"{env_name}_friction.png")
+    if heat:
+        figures["contact"] = plot_heatmaps(heat, ke, kd, title=f"{env_name}: contact stiffness and damping",
+                                           path=out / f"{env_name}_contact_heatmaps.png")
+    results["figures"] = {k: str(v) for k, v in figures.items()}
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    _write_csv(out / f"{env_name}_action_noise.csv", "noise_strength", noise_levels, noise_curves)
+    if friction_curves:
+        _write_csv(out / f"{env_name}_friction.csv", "contact_mu", friction, friction_curves)
+    (out / "report.md").write_text(_report(results, figures))
+    return results
+
+
+def _write_csv(path: Path, xname: str, xs: Sequence[float], curves: Mapping[str, Mapping[str, torch.Tensor]]) -> None:
+    lines = [f"algorithm,{xname},mean,std,std_of_policy_means"]
+    for algo, c in curves.items():
+        for i, x in enumerate(xs):
+            lines.append(f"{algo},{x},{float(c['mean'][i]):.6g},{float(c['std'][i]):.6g},"
+                         f"{float(c['std_of_policy_means'][i]):.6g}")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _report(results: dict[str, Any], figures: Mapping[str, Path]) -> str:
+    env = results["env"]
+    lines = [f"# Robustness study: {env}", "",
+             f"{results['rollouts']} rollouts per point and policy; policies per algorithm: "
+             + ", ".join(f"{a} ({len(p)})" for a, p in results["policies"].items()) + ".", ""]
+    lines += ["## Reward vs action noise", "", f"![noise]({Path(figures['noise']).name})", "",
+              "| algorithm | " + " | ".join(f"λ={x:g}" for x in results["noise_levels"]) + " |",
+              "|---|" + "---:|" * len(results["noise_levels"])]
+    for algo, e in results["algorithms"].items():
+        lines.append(f"| {algo} | " + " | ".join(f"{m:.1f} ± {s:.1f}" for m, s in zip(e["noise"]["mean"],
+                                                                                   e["noise"]["std"])) + " |")
+    if "friction" in figures:
+        lines += ["", "## Reward vs friction", "", f"![friction]({Path(figures['friction']).name})", "",
+                  "| algorithm | " + " | ".join(f"μ={x:g}" for x in results["friction"]) + " |",
+                  "|---|" + "---:|" * len(results["friction"])]
+        for algo, e in results["algorithms"].items():
+            lines.append(f"| {algo} | " + " | ".join(
+                f"{m:.1f} ± {s:.1f}" for m, s in zip(e["friction"]["mean"], e["friction"]["std"])) + " |")
+    if "contact" in figures:
+        lines += ["", "## Reward over contact stiffness and damping", "",
+                  f"![contact]({Path(figures['contact']).name})"]
+    sharp = {a: e["sharpness"] for a, e in results["algorithms"].items() if "sharpness" in e}
+    if sharp:
+        lines += ["", "## Measured sharpness (actor loss increase in a rho-ball of weights)", "",
+                  "| algorithm | base loss | random mean increase | random worst increase | adversarial increase |",
+                  "|---|---:|---:|---:|---:|"]
+        for algo, s in sharp.items():
+            lines.append(f"| {algo} | {s['base_loss']:.4g} | {s['random_mean_increase']:.4g} | "
+                         f"{s['random_worst_increase']:.4g} | {s['adversarial_increase']:.4g} |")
+    return "\n".join(lines) + "\n"
