@@ -1,0 +1,127 @@
+"""Env throughput: env-steps/s, forward only and forward+backward, by env and num_envs.
+
+    python benchmarks/env_throughput.py --envs cartpole_swingup ant --num-envs 64 256 --device cuda:0
+
+For each (env, num_envs) it measures a SHAC-like window of ``--horizon`` steps with open-loop
+actions that require grad:
+
+* ``torchrl fwd``: ``env.step`` + ``step_mdp`` under ``torch.no_grad()`` (tape-free path);
+* ``torchrl fwd+bwd``: the same with gradients recorded, then ``backward()`` of the summed reward;
+* ``raw fwd`` / ``raw fwd+bwd``: the env's Warp simulation called directly (``_simulate_tensors`` /
+  the autograd bridge) without TorchRL's step machinery, observation or reward, i.e. the physics
+  alone; ``wrapper overhead`` compares the two fwd+bwd numbers.
+
+Prints a Markdown table and writes JSON (``--out``) with the device name and the date.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import platform
+import time
+
+import torch
+from torchrl.envs.utils import step_mdp
+
+from torchrl_shac.envs import make_env
+from torchrl_shac.envs._bridge import WarpStepFunction
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _actions(env, horizon: int, requires_grad: bool) -> torch.Tensor:
+    g = torch.Generator(device=env.device).manual_seed(0)
+    a = 0.5 * torch.randn(horizon, env.num_envs, env.action_dim, generator=g, device=env.device)
+    return a.requires_grad_(requires_grad)
+
+
+def torchrl_window(env, horizon: int, grad: bool) -> None:
+    actions = _actions(env, horizon, grad)
+    with torch.set_grad_enabled(grad):
+        td = env.reset()
+        total = 0.0
+        for t in range(horizon):
+            td["action"] = actions[t]
+            td = env.step(td)
+            total = total + td["next", "reward"].sum()
+            td = step_mdp(td)
+        if grad:
+            total.backward()
+
+
+def raw_window(env, horizon: int, grad: bool) -> None:
+    actions = _actions(env, horizon, grad)
+    td = env.reset()
+    states = [td["state", k] for k in env.state_keys]
+    params = [td["params", k] for k in env.param_keys]
+    n_state = len(states)
+    with torch.set_grad_enabled(grad):
+        for t in range(horizon):
+            if grad:
+                outs = WarpStepFunction.apply(env, actions[t], *states, *params)
+            else:
+                outs = env._simulate_tensors(actions[t], states, params)
+            states = list(outs[:n_state])
+        if grad:
+            sum(s.sum() for s in states).backward()
+
+
+def measure(fn, env, horizon: int, grad: bool, repeats: int) -> float:
+    fn(env, horizon, grad)  # warm-up: kernel load, allocator
+    _sync(env.device)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn(env, horizon, grad)
+    _sync(env.device)
+    return env.num_envs * horizon * repeats / (time.perf_counter() - t0)
+
+
+def device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    return f"CPU {platform.processor() or platform.machine()} ({torch.get_num_threads()} torch threads)"
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", nargs="+", default=["cartpole_swingup"])
+    p.add_argument("--num-envs", nargs="+", type=int, default=[16, 64, 256])
+    p.add_argument("--horizon", type=int, default=32)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", default=None, help="write the results as JSON here")
+    args = p.parse_args(argv)
+    device = torch.device(args.device)
+    rows = []
+    for name in args.envs:
+        for n in args.num_envs:
+            env = make_env(name, num_envs=n, device=device, seed=0, early_termination=False,
+                           episode_length=10**6)
+            row = {"env": name, "num_envs": n, "horizon": args.horizon}
+            row["torchrl_fwd"] = measure(torchrl_window, env, args.horizon, False, args.repeats)
+            row["torchrl_fwd_bwd"] = measure(torchrl_window, env, args.horizon, True, args.repeats)
+            row["raw_fwd"] = measure(raw_window, env, args.horizon, False, args.repeats)
+            row["raw_fwd_bwd"] = measure(raw_window, env, args.horizon, True, args.repeats)
+            row["wrapper_overhead"] = row["raw_fwd_bwd"] / row["torchrl_fwd_bwd"] - 1.0
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    meta = {"device": device_name(device), "date": dt.date.today().isoformat(), "torch": torch.__version__}
+    print(f"\nDevice: {meta['device']}, {meta['date']}, torch {meta['torch']}, window {args.horizon} steps\n")
+    print("| env | num_envs | TorchRL fwd | TorchRL fwd+bwd | raw fwd | raw fwd+bwd | wrapper overhead (fwd+bwd) |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        print(f"| {r['env']} | {r['num_envs']} | {r['torchrl_fwd']:,.0f} | {r['torchrl_fwd_bwd']:,.0f} | "
+              f"{r['raw_fwd']:,.0f} | {r['raw_fwd_bwd']:,.0f} | {100 * r['wrapper_overhead']:.0f} % |")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({"meta": meta, "rows": rows}, f, indent=2)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
