@@ -1,0 +1,201 @@
+"""Common base of the floating-base locomotion envs (Ant, Humanoid), DiffRL-style, z-up.
+
+The simulator state of a world is Newton's generalized coordinates:
+
+* ``joint_q``: ``[root position (3), root quaternion xyzw (4), joint angles]``, world frame;
+* ``joint_qd``: ``[root COM linear velocity (3), root angular velocity (3), joint rates]``, both
+  root parts in the world frame (Newton's public FREE-joint convention).
+
+Observation layout (DiffRL's, with ``n`` joints and ``m`` actions, z-up here):
+``[0]`` torso height (z), ``[1:5]`` torso quaternion (xyzw), ``[5:8]`` linear velocity of the torso
+origin, ``[8:11]`` angular velocity (both world frame), ``[11:11+n]`` joint angles,
+``[11+n:11+2n]`` ``0.1 *`` joint rates, then the z component of the torso's up axis, the dot of
+its heading (body x) with the horizontal direction to the target, and the last action (``m``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from torchrl_shac.envs.articulation import ArticulatedSim
+from torchrl_shac.envs.base import WarpEnv
+
+__all__ = ["LocomotionEnv", "quat_mul", "quat_rotate", "quat_from_angle_axis"]
+
+
+def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product of xyzw quaternions, batched on the last dim."""
+    ax, ay, az, aw = a.unbind(-1)
+    bx, by, bz, bw = b.unbind(-1)
+    return torch.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        dim=-1,
+    )
+
+
+def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate ``v`` by the (unit) xyzw quaternion ``q``, batched on the last dim."""
+    u, w = q[..., :3], q[..., 3:4]
+    t = 2.0 * torch.cross(u, v, dim=-1)
+    return v + w * t + torch.cross(u, t, dim=-1)
+
+
+def quat_from_angle_axis(angle: torch.Tensor, axis: torch.Tensor) -> torch.Tensor:
+    """xyzw quaternion of a rotation by ``angle`` ``[n]`` about ``axis`` ``[n, 3]`` (unit or zero)."""
+    half = 0.5 * angle.unsqueeze(-1)
+    return torch.cat([axis * torch.sin(half), torch.cos(half)], dim=-1)
+
+
+class LocomotionEnv(WarpEnv):
+    """A floating-base robot from MJCF on Newton Featherstone with dflex-style ground contact.
+
+    Subclasses set the class constants below and may override :meth:`_configure_template` (joint
+    constants), :meth:`_compute_reward` and :meth:`_compute_terminated`.
+    """
+
+    #: MJCF asset path and density override (``None`` keeps the file's / Newton's default)
+    mjcf_path: str = ""
+    density: float | None = None
+    #: start pose: root height (z), joint angles
+    start_height: float = 1.0
+    start_joint_q: Sequence[float] = ()
+    #: target of the heading term (added to the nominal start position, as DiffRL does)
+    target: Sequence[float] = (10000.0, 0.0, 0.0)
+    #: torque per unit action for each actuated dof (times the ``action_strength`` parameter)
+    gear: Sequence[float] = ()
+    termination_height: float = 0.0
+    joint_vel_obs_scaling: float = 0.1
+    #: nominal physics parameters
+    action_strength: float = 1.0
+    contact_ke: float = 1.0e4
+    contact_kd: float = 1.0e3
+    contact_kf: float = 1.0e3
+    contact_mu: float = 0.75
+
+    # ------------------------------------------------------------------ construction
+    def __init__(self, *, implicit_contact: bool = True, **kwargs) -> None:
+        self.implicit_contact = bool(implicit_contact)
+        super().__init__(**kwargs)
+
+    def _configure_template(self, builder) -> None:
+        """Adjust joint constants of the one-robot builder before it is replicated."""
+
+    def _build(self) -> None:
+        from torchrl_shac.envs.articulation import load_mjcf_template
+
+        template = load_mjcf_template(self.mjcf_path, density=self.density)
+        self._configure_template(template)
+        self.sim = ArticulatedSim(
+            template,
+            num_envs=self.num_envs,
+            device=self.wp_device,
+            substeps=self.substeps,
+            frame_dt=self.frame_dt,
+            gear=self.gear,
+            implicit_contact=self.implicit_contact,
+        )
+        self.n_coords = self.sim.coords_per_world
+        self.n_dofs = self.sim.dofs_per_world
+        if len(self.start_joint_q) not in (0, self.n_coords - 7):
+            raise ValueError(f"start_joint_q has {len(self.start_joint_q)} entries, expected {self.n_coords - 7}")
+        if self.action_dim != len(self.gear) or self.action_dim != self.n_dofs - 6:
+            raise ValueError("action_dim, gear and the number of actuated dofs disagree")
+        dev = self.device
+        q0 = np.zeros(self.n_coords, dtype=np.float32)
+        q0[2] = self.start_height
+        q0[6] = 1.0
+        if len(self.start_joint_q):
+            q0[7:] = np.asarray(self.start_joint_q, dtype=np.float32)
+        self._start_q = torch.as_tensor(q0, device=dev)
+        self._start_pos = self._start_q[:3].clone()
+        self._target = torch.as_tensor(np.asarray(self.target, dtype=np.float32), device=dev)
+        self._root_com = torch.as_tensor(self.sim.body_com[0], device=dev)
+        self._x_axis = torch.tensor([1.0, 0.0, 0.0], device=dev)
+        self._z_axis = torch.tensor([0.0, 0.0, 1.0], device=dev)
+
+    # ------------------------------------------------------------------ hooks
+    def _state_layout(self) -> Mapping[str, int]:
+        # known before _build from the class constants
+        n_joint = self.action_dim
+        return {"joint_q": 7 + n_joint, "joint_qd": 6 + n_joint}
+
+    def _param_defaults(self) -> Mapping[str, float]:
+        return {
+            "action_strength": self.action_strength,
+            "contact_ke": self.contact_ke,
+            "contact_kd": self.contact_kd,
+            "contact_kf": self.contact_kf,
+            "contact_mu": self.contact_mu,
+        }
+
+    def _simulate(self, action, state_in, params, state_out) -> None:
+        self.sim.simulate(
+            action,
+            state_in["joint_q"],
+            state_in["joint_qd"],
+            params,
+            state_out["joint_q"],
+            state_out["joint_qd"],
+            record=bool(action.requires_grad),
+        )
+
+    def _sample_initial_state(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """DiffRL's start state, perturbed when ``stochastic_init``: root position ``U(-0.1, 0.1)``
+        per axis, root rotation by ``U(-pi/24, pi/24)`` about a random axis (body frame), joint
+        angles ``U(-0.2, 0.2)``, all velocities ``U(-0.25, 0.25)``."""
+        q = self._start_q.expand(n, -1).clone()
+        pos = q[:, 0:3] + self.uniform(n, 3, -0.1, 0.1)
+        angle = self.uniform(n, 1, -np.pi / 24.0, np.pi / 24.0).squeeze(-1)
+        axis = F.normalize(self.uniform(n, 3, -0.5, 0.5), dim=-1)
+        rot = quat_mul(q[:, 3:7], quat_from_angle_axis(angle, axis))
+        joints = q[:, 7:] + self.uniform(n, self.n_coords - 7, -0.2, 0.2)
+        qd = self.uniform(n, self.n_dofs, -0.25, 0.25)
+        return {"joint_q": torch.cat([pos, rot, joints], dim=-1).contiguous(), "joint_qd": qd.contiguous()}
+
+    def _compute_observation(self, state, action, params) -> torch.Tensor:
+        q, qd = state["joint_q"], state["joint_qd"]
+        pos, rot = q[:, 0:3], q[:, 3:7]
+        v_com, omega = qd[:, 0:3], qd[:, 3:6]
+        # velocity of the torso origin (DiffRL's ``v - p x w`` of the dflex twist)
+        com_offset = quat_rotate(rot, self._root_com.expand_as(pos))
+        v_origin = v_com - torch.cross(omega, com_offset, dim=-1)
+        to_target = self._target + self._start_pos - pos
+        to_target = torch.stack([to_target[:, 0], to_target[:, 1], torch.zeros_like(to_target[:, 2])], dim=-1)
+        target_dir = F.normalize(to_target, dim=-1)
+        up = quat_rotate(rot, self._z_axis.expand_as(pos))
+        heading = quat_rotate(rot, self._x_axis.expand_as(pos))
+        return torch.cat(
+            [
+                pos[:, 2:3],
+                rot,
+                v_origin,
+                omega,
+                q[:, 7:],
+                self.joint_vel_obs_scaling * qd[:, 6:],
+                up[:, 2:3],
+                (heading * target_dir).sum(-1, keepdim=True),
+                action,
+            ],
+            dim=-1,
+        )
+
+    # index helpers for subclasses
+    @property
+    def _i_up(self) -> int:
+        return 11 + 2 * self.action_dim
+
+    @property
+    def _i_heading(self) -> int:
+        return 12 + 2 * self.action_dim
+
+    def _compute_terminated(self, obs, state) -> torch.Tensor:
+        return obs[:, 0] < self.termination_height
