@@ -6,4 +6,6 @@ physics variation), :mod:`torchrl_shac.trainers` (SHAC and SHAC-ASAM training) a
 :mod:`torchrl_shac.evaluation` (robustness sweeps).
 """
 
+from torchrl_shac import gym  # noqa: F401  (registers the torchrl_shac/... Gymnasium ids, lazily)
+
 __version__ = "0.1.0"
