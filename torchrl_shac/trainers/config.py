@@ -19,7 +19,7 @@ class SHACConfig:
     env: str = "cartpole_swingup"
     """Registered env name (``torchrl_shac.envs.list_envs()``)."""
     num_envs: int = 64
-    """Parallel worlds (DiffRL's ``num_actors``)."""
+    """Parallel worlds per process (DiffRL's ``num_actors``); under torchrun every rank simulates this many."""
     horizon: int = 32
     """Short-horizon window length h (``steps_num``)."""
     epochs: int = 500
@@ -177,20 +177,44 @@ def _parse_value(text: str, default: Any) -> Any:
     return type(default)(text)
 
 
-def config_from_args(argv: list[str] | None = None, **defaults: Any) -> SHACConfig:
-    """Parse ``--field-name VALUE`` for every :class:`SHACConfig` field.
+def config_from_args(
+    argv: list[str] | None = None,
+    *,
+    config_cls: type | None = None,
+    description: str | None = None,
+    **defaults: Any,
+) -> Any:
+    """Parse ``--field-name VALUE`` for every field of a config dataclass (default :class:`SHACConfig`).
 
-    ``--env`` is read first so that its DiffRL defaults apply, then ``defaults`` (the example
-    script's own, e.g. ``optimizer="asam"``), then the command line. Tuples take comma- or
-    space-separated values (``--actor-hidden 128,64,32``), ``env_kwargs`` takes JSON.
+    ``--env`` is read first so that its per-env defaults apply (``config_cls.for_env``), then
+    ``defaults`` (the example script's own, e.g. ``optimizer="asam"``), then the command line.
+    Tuples take comma- or space-separated values (``--actor-hidden 128,64,32``), ``env_kwargs``
+    takes JSON.
+
+    Args:
+        argv: the arguments (default: ``sys.argv[1:]``).
+
+    Keyword Args:
+        config_cls: the dataclass to build; it needs an ``env`` field, a ``for_env(env, **overrides)``
+            classmethod and a constructor that raises ``ValueError`` for invalid values (reported
+            as a usage error naming the field). Default: :class:`SHACConfig`.
+        description: the ``--help`` description (default: SHAC's for :class:`SHACConfig`, else the
+            first line of the class docstring).
+        **defaults: field overrides applied before the command line.
     """
+    cls = SHACConfig if config_cls is None else config_cls
+    if description is None:
+        if cls is SHACConfig:
+            description = "Train SHAC / SHAC-ASAM on a differentiable Warp env."
+        else:
+            description = (cls.__doc__ or cls.__name__).strip().splitlines()[0]
     pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--env", default=defaults.get("env", SHACConfig.env))
+    pre.add_argument("--env", default=defaults.get("env", cls.env))
     known, _ = pre.parse_known_args(argv)
-    base = SHACConfig.for_env(known.env, **{k: v for k, v in defaults.items() if k != "env"})
-    parser = argparse.ArgumentParser(description="Train SHAC / SHAC-ASAM on a differentiable Warp env.")
-    docs = _field_docs()
-    for f in dataclasses.fields(SHACConfig):
+    base = cls.for_env(known.env, **{k: v for k, v in defaults.items() if k != "env"})
+    parser = argparse.ArgumentParser(description=description)
+    docs = _field_docs(cls)
+    for f in dataclasses.fields(cls):
         default = getattr(base, f.name)
         parser.add_argument(
             "--" + f.name.replace("_", "-"),
@@ -202,18 +226,19 @@ def config_from_args(argv: list[str] | None = None, **defaults: Any) -> SHACConf
     ns = parser.parse_args(argv)
     values = vars(ns)
     try:
-        return SHACConfig(**values)
+        return cls(**values)
     except ValueError as err:
         parser.error(str(err))
         raise  # pragma: no cover
 
 
-def _field_docs() -> dict[str, str]:
-    """Field docstrings (the string literal under each field), for ``--help``."""
+def _field_docs(cls: type = SHACConfig) -> dict[str, str]:
+    """Field docstrings of the dataclass ``cls`` (the string literal under each field), for ``--help``."""
     import ast
     import inspect
+    import textwrap
 
-    tree = ast.parse(inspect.getsource(SHACConfig))
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
     body = tree.body[0].body
     docs = {}
     for node, nxt in zip(body, body[1:]):

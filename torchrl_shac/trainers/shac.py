@@ -41,6 +41,7 @@ from torchrl_shac.objectives import SHACLoss
 from torchrl_shac.optim import ASAM, SAM, LookSAM
 from torchrl_shac.trainers.checkpoint import load_checkpoint, save_checkpoint
 from torchrl_shac.trainers.config import SHACConfig
+from torchrl_shac.trainers.distributed import DistributedContext
 from torchrl_shac.trainers.running_stats import RunningMeanStd
 
 __all__ = ["SHACTrainer", "evaluate_policy"]
@@ -106,11 +107,13 @@ class SHACTrainer:
     def __init__(self, config: SHACConfig, *, env: EnvBase | None = None, eval_env: EnvBase | None = None) -> None:
         config.validate()
         self.config = cfg = config
-        self.device = torch.device(cfg.device)
+        self.dist = DistributedContext.from_environment(cfg.device)
+        rank = self.dist.rank
+        self.device = torch.device(self.dist.device(cfg.device))
         torch.manual_seed(cfg.seed)
         self.out_dir = Path(cfg.out_dir)
         base = env if env is not None else make_env(
-            cfg.env, num_envs=cfg.num_envs, device=cfg.device, seed=cfg.seed, **cfg.env_kwargs
+            cfg.env, num_envs=cfg.num_envs, device=self.device, seed=cfg.seed + rank, **cfg.env_kwargs
         )
         obs_dim = base.observation_spec["observation"].shape[-1]
         act_dim = base.action_spec.shape[-1]
@@ -118,7 +121,7 @@ class SHACTrainer:
         self.obs_norm = self._make_obs_norm(obs_dim)
         self.env = TransformedEnv(base, self.obs_norm)
         eval_base = eval_env if eval_env is not None else make_env(
-            cfg.env, num_envs=cfg.eval_envs, device=cfg.device, seed=cfg.seed + 1, requires_grad=False,
+            cfg.env, num_envs=cfg.eval_envs, device=self.device, seed=cfg.seed + 1, requires_grad=False,
             **cfg.env_kwargs,
         )
         self.eval_obs_norm = self._make_obs_norm(obs_dim)
@@ -132,9 +135,12 @@ class SHACTrainer:
         self.target_updater = SoftUpdate(self.loss, tau=1.0 - cfg.target_critic_alpha)
         self.actor_params = list(self.actor.parameters())
         self.critic_params = [p for n, p in self.loss.named_parameters() if n.startswith("critic_network_params")]
+        # equal parameters on every rank; exploration noise and initial states differ per rank
+        self.dist.broadcast_parameters([*self.actor.parameters(), *self.loss.parameters(), *self.loss.buffers()])
+        torch.manual_seed(cfg.seed + 7919 * rank)
         self.actor_opt = self._make_actor_optimizer()
         self.critic_opt = torch.optim.Adam(self.critic_params, lr=cfg.critic_lr, betas=cfg.betas)
-        self.logger = self._make_logger()
+        self.logger = self._make_logger() if self.dist.is_main else None
 
         self.epoch = 0
         self.env_steps = 0
@@ -243,6 +249,7 @@ class SHACTrainer:
         opt = self.actor_opt
         opt.zero_grad(set_to_none=True)
         loss_actor.backward()
+        self.dist.average_gradients(self.actor_params)
         metrics: dict[str, float] = {}
         if isinstance(opt, SAM) and not (isinstance(opt, LookSAM) and not opt.needs_ascent()):
             first_norm = self._clip(self.actor_params)
@@ -254,6 +261,7 @@ class SHACTrainer:
                 perturbed = self._rollout(start)
                 loss_perturbed = self.loss.loss_actor(perturbed)
                 loss_perturbed.backward()
+            self.dist.average_gradients(self.actor_params)
             grad_norm = self._clip(self.actor_params)
             if not torch.isfinite(grad_norm):
                 opt.second_step(zero_grad=True)  # restores theta; no update is applied below
@@ -295,6 +303,7 @@ class SHACTrainer:
                 for p in self.critic_params:
                     if p.grad is not None:
                         torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
+                self.dist.average_gradients(self.critic_params)
                 self._clip(self.critic_params)
                 self.critic_opt.step()
                 total += float(loss.detach())
@@ -334,12 +343,13 @@ class SHACTrainer:
         metrics["loss_value"] = self._fit_critic(data)
         self.target_updater.step()
         if cfg.obs_norm:
-            self.obs_rms.update(data["observation"])
+            self.obs_rms.merge(*self.dist.global_moments(data["observation"]))
             self._sync_obs_norm()
         self._track_episodes(data)
         self._carry(rollout)
         self.epoch += 1
-        self.env_steps += cfg.num_envs * cfg.horizon
+        steps = cfg.num_envs * cfg.horizon * self.dist.world_size
+        self.env_steps += steps
         dt = time.perf_counter() - t0
         self.wall_clock += dt
         metrics.update(
@@ -348,15 +358,18 @@ class SHACTrainer:
             value_target_mean=float(loss_td["value_target_mean"]),
             actor_lr=actor_lr,
             epoch_time_s=dt,
-            env_steps_per_s=cfg.num_envs * cfg.horizon / dt,
+            env_steps_per_s=steps / dt,
         )
         if self._recent_returns:
             metrics["train_episode_reward"] = sum(self._recent_returns) / len(self._recent_returns)
         return metrics
 
     # ------------------------------------------------------------------ evaluation
-    def evaluate(self) -> float:
-        """Mean deterministic episode return over ``eval_envs`` worlds (fixed evaluation seed)."""
+    def evaluate(self) -> float | None:
+        """Mean deterministic episode return over ``eval_envs`` worlds (fixed evaluation seed);
+        ``None`` on ranks other than 0."""
+        if not self.dist.is_main:
+            return None
         _base_env(self.eval_env).set_seed(self.config.seed + 10_000)
         return float(evaluate_policy(self.eval_env, self.actor).mean())
 
@@ -384,10 +397,16 @@ class SHACTrainer:
             "last_eval_reward": self.last_eval_reward,
             "skipped_updates": self.skipped_updates,
             "history": self.history,
-            "carried": None if self._carried is None else self._carried.detach().clone(),
-            "ep_return": self._ep_return.clone(),
+            # every rank's own part (collected on rank 0 when distributed)
+            "ranks": self.dist.gather_to_main(self._rank_state()),
+        }
+
+    def _rank_state(self) -> dict[str, Any]:
+        return {
+            "carried": None if self._carried is None else self._carried.detach().clone().cpu(),
+            "ep_return": self._ep_return.clone().cpu(),
             "recent_returns": list(self._recent_returns),
-            "rng": self._rng_state(),
+            "rng": {k: v.cpu() for k, v in self._rng_state().items()},
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -401,17 +420,30 @@ class SHACTrainer:
         for k in ("epoch", "env_steps", "wall_clock", "best_eval_reward", "initial_eval_reward",
                   "last_eval_reward", "skipped_updates", "history"):
             setattr(self, k, state[k])
-        self._carried = None if state["carried"] is None else state["carried"].to(self.device)
-        self._ep_return = state["ep_return"].to(self.device)
-        self._recent_returns = list(state["recent_returns"])
-        self._set_rng_state(state["rng"])
+        ranks = state["ranks"]
+        if len(ranks) != self.dist.world_size:
+            raise ValueError(
+                f"the checkpoint was written by {len(ranks)} rank(s) but this run has {self.dist.world_size}; "
+                f"resume with --nproc-per-node {len(ranks)} or start a new out_dir."
+            )
+        mine = ranks[self.dist.rank]
+        self._carried = None if mine["carried"] is None else mine["carried"].to(self.device)
+        self._ep_return = mine["ep_return"].to(self.device)
+        self._recent_returns = list(mine["recent_returns"])
+        self._set_rng_state(mine["rng"])
 
     def save(self, path: str | Path | None = None) -> Path:
-        """Write a resumable checkpoint (default :attr:`checkpoint_path`)."""
-        return save_checkpoint(self.state_dict(), path or self.checkpoint_path)
+        """Write a resumable checkpoint (default :attr:`checkpoint_path`); collective when distributed,
+        rank 0 writes."""
+        state = self.state_dict()
+        path = Path(path or self.checkpoint_path)
+        if self.dist.is_main:
+            save_checkpoint(state, path)
+        self.dist.barrier()
+        return path
 
-    def _save_best(self, reward: float) -> None:
-        if reward > self.best_eval_reward:
+    def _save_best(self, reward: float | None) -> None:
+        if reward is not None and reward > self.best_eval_reward:
             self.best_eval_reward = reward
             save_checkpoint(
                 {"algorithm": "shac", "actor": self.actor.state_dict(), "obs_rms": self.obs_rms.state_dict(),
@@ -437,7 +469,7 @@ class SHACTrainer:
             self.initial_eval_reward = self.last_eval_reward = self.evaluate()
             self._save_best(self.initial_eval_reward)
         bar = None
-        if cfg.progress_bar:
+        if cfg.progress_bar and self.dist.is_main:
             from tqdm.auto import tqdm
 
             bar = tqdm(total=cfg.epochs, initial=self.epoch, desc=f"{cfg.env} {cfg.optimizer}", dynamic_ncols=True)
@@ -460,8 +492,10 @@ class SHACTrainer:
                     bar.update(1)
                     bar.set_postfix(reward=f"{metrics.get('train_episode_reward', metrics['reward_mean']):.1f}",
                                     eval=f"{self.last_eval_reward:.1f}", sps=f"{metrics['env_steps_per_s']:.0f}")
+            self.dist.barrier()
         except KeyboardInterrupt:
-            self.save()
+            if not self.dist.enabled:  # a collective save could hang if only this rank stopped
+                self.save()
             raise
         finally:
             if bar is not None:
@@ -486,8 +520,10 @@ class SHACTrainer:
             "skipped_updates": self.skipped_updates,
             "nonfinite_resets": getattr(_base_env(self.env), "num_nonfinite_resets", 0),
             "device": str(self.device),
+            "world_size": self.dist.world_size,
             "config": self.config.to_dict(),
         }
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        if self.dist.is_main:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
