@@ -56,10 +56,11 @@ class WarpStepFunction(torch.autograd.Function):
                 "WarpStepFunction.backward was called twice or without a recorded tape; "
                 "pass retain_graph=False and re-simulate if you need a second backward."
             )
-        for arr, g in zip(ctx.out_arrays, grad_outputs):
-            if g is not None:
-                arr.grad.assign(to_warp(g, False))
-        tape.backward()
+        with ctx.env.torch_stream():
+            for arr, g in zip(ctx.out_arrays, grad_outputs):
+                if g is not None:
+                    arr.grad.assign(to_warp(g, False))
+            tape.backward()
         grads = [
             None if arr is None or arr.grad is None else wp.to_torch(arr.grad).clone().reshape(shape)
             for arr, shape in zip(ctx.in_arrays, ctx.shapes)

@@ -33,6 +33,7 @@ Subclasses implement :meth:`_state_layout`, :meth:`_param_defaults`, :meth:`_sim
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from collections.abc import Mapping, Sequence
@@ -305,23 +306,36 @@ class WarpEnv(EnvBase):
     ) -> tuple[torch.Tensor, ...]:
         """Run :meth:`_simulate` on tensors; with ``tape_holder`` record a tape on it."""
         record = tape_holder is not None
-        a_wp = to_warp(action, record)
-        s_in = {k: to_warp(t, record) for k, t in zip(self._state_dims, states)}
-        p_in = {k: to_warp(t, record) for k, t in zip(self._nominal_params, params)}
         dims = {**self._state_dims, **self._aux_dims}
         outs = [torch.empty((self.num_envs, d), dtype=torch.float32, device=self.device) for d in dims.values()]
-        s_out = {k: wp.from_torch(o.reshape(-1), requires_grad=record) for k, o in zip(dims, outs)}
-        if record:
-            tape = wp.Tape()
-            with tape:
+        # every Warp allocation (grad buffers are zero-filled by a launch) and launch goes on torch's stream
+        with self.torch_stream():
+            a_wp = to_warp(action, record)
+            s_in = {k: to_warp(t, record) for k, t in zip(self._state_dims, states)}
+            p_in = {k: to_warp(t, record) for k, t in zip(self._nominal_params, params)}
+            s_out = {k: wp.from_torch(o.reshape(-1), requires_grad=record) for k, o in zip(dims, outs)}
+            if record:
+                tape = wp.Tape()
+                with tape:
+                    self._simulate(a_wp, s_in, p_in, s_out)
+                tape_holder.tape = tape
+                tape_holder.in_arrays = [a_wp, *s_in.values(), *p_in.values()]
+                tape_holder.out_arrays = list(s_out.values())
+            else:
                 self._simulate(a_wp, s_in, p_in, s_out)
-            tape_holder.tape = tape
-            tape_holder.in_arrays = [a_wp, *s_in.values(), *p_in.values()]
-            tape_holder.out_arrays = list(s_out.values())
+        if record:
             tape_holder.nonfinite = ~self._finite_worlds(outs)
-        else:
-            self._simulate(a_wp, s_in, p_in, s_out)
         return tuple(outs)
+
+    def torch_stream(self):
+        """A context in which Warp launches on torch's current CUDA stream (no-op on the CPU).
+
+        Warp and torch then order their work on one stream, so tensors shared zero-copy are never
+        read before they are written.
+        """
+        if self.device.type != "cuda":
+            return contextlib.nullcontext()
+        return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.device)))
 
     @staticmethod
     def _finite_worlds(tensors: Sequence[torch.Tensor]) -> torch.Tensor:

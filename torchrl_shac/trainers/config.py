@@ -85,6 +85,9 @@ class SHACConfig:
     """wandb project name."""
     resume: bool = True
     """Resume from ``out_dir/checkpoints/last.pt`` if it exists."""
+    time_limit_s: float | None = None
+    """Stop (evaluate, checkpoint, write the summary) once the training wall clock passes this many
+    seconds; rerunning the same command resumes. ``None``: no limit."""
     progress_bar: bool = True
     """Show a tqdm progress bar with reward and env-steps/s."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -124,6 +127,8 @@ class SHACConfig:
                 raise ValueError(f"{name} must be in [{lo}, {hi}], got {v!r}.")
         if self.rho < 0 or self.eta < 0:
             raise ValueError(f"rho and eta must be >= 0, got rho={self.rho}, eta={self.eta}.")
+        if self.time_limit_s is not None and not self.time_limit_s > 0:
+            raise ValueError(f"time_limit_s must be > 0 or None, got {self.time_limit_s!r}.")
         if self.grad_norm is not None and not self.grad_norm > 0:
             raise ValueError(f"grad_norm must be > 0 or None (no clipping), got {self.grad_norm!r}.")
         choices = {"optimizer": ("adam", "sam", "asam", "looksam"), "lr_schedule": ("linear", "constant"),

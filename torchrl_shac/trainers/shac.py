@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -132,7 +133,9 @@ class SHACTrainer:
         critic = make_shac_critic(obs_dim, cfg.critic_hidden, obs_key=OBS_NORM_KEY).to(self.device)
         self.loss = SHACLoss(self.actor, critic).to(self.device)
         self.loss.make_value_estimator(ValueEstimators.TDLambda, gamma=cfg.gamma, lmbda=cfg.lmbda)
-        self.target_updater = SoftUpdate(self.loss, tau=1.0 - cfg.target_critic_alpha)
+        with warnings.catch_warnings():  # TorchRL warns for eps < 0.5; DiffRL's Ant uses alpha = 0.2
+            warnings.filterwarnings("ignore", message="Found an eps value")
+            self.target_updater = SoftUpdate(self.loss, tau=1.0 - cfg.target_critic_alpha)
         self.actor_params = list(self.actor.parameters())
         self.critic_params = [p for n, p in self.loss.named_parameters() if n.startswith("critic_network_params")]
         # equal parameters on every rank; exploration noise and initial states differ per rank
@@ -476,7 +479,8 @@ class SHACTrainer:
         try:
             while self.epoch < cfg.epochs:
                 metrics = self.train_epoch()
-                last = self.epoch == cfg.epochs
+                out_of_time = self._out_of_time()
+                last = self.epoch == cfg.epochs or out_of_time
                 if last or (cfg.eval_interval and self.epoch % cfg.eval_interval == 0):
                     self.last_eval_reward = metrics["eval_reward"] = self.evaluate()
                     self._save_best(self.last_eval_reward)
@@ -492,6 +496,8 @@ class SHACTrainer:
                     bar.update(1)
                     bar.set_postfix(reward=f"{metrics.get('train_episode_reward', metrics['reward_mean']):.1f}",
                                     eval=f"{self.last_eval_reward:.1f}", sps=f"{metrics['env_steps_per_s']:.0f}")
+                if out_of_time:
+                    break
             self.dist.barrier()
         except KeyboardInterrupt:
             if not self.dist.enabled:  # a collective save could hang if only this rank stopped
@@ -502,6 +508,16 @@ class SHACTrainer:
                 bar.close()
         return self.write_summary()
 
+    def _out_of_time(self) -> bool:
+        """Whether ``time_limit_s`` has passed (decided on rank 0 and shared, so all ranks stop together)."""
+        limit = self.config.time_limit_s
+        if limit is None:
+            return False
+        flag = torch.tensor([float(self.wall_clock >= limit)], device=self.device)
+        if self.dist.enabled:
+            torch.distributed.broadcast(flag, src=0)
+        return bool(flag.item())
+
     def write_summary(self) -> dict[str, Any]:
         """``out_dir/summary.json``: rewards, env steps, wall clock and the config."""
         summary = {
@@ -509,6 +525,7 @@ class SHACTrainer:
             "optimizer": self.config.optimizer,
             "seed": self.config.seed,
             "epochs": self.epoch,
+            "target_epochs": self.config.epochs,
             "env_steps": self.env_steps,
             "wall_clock_s": self.wall_clock,
             "time_per_epoch_s": self.wall_clock / max(self.epoch, 1),

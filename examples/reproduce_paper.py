@@ -1,0 +1,122 @@
+"""Reproduce the paper's study for one env with one command.
+
+    python examples/reproduce_paper.py --env ant --device cuda:0 --out runs/paper_ant
+
+1. Trains whatever policies are missing (resumable: finished runs are skipped, interrupted ones
+   resume from their checkpoints): SHAC, SHAC-ASAM at the paper's rho, PPO — ``--seeds`` each —
+   plus SHAC-ASAM at every ``--rho-sweep`` value (one seed each).
+2. Runs the robustness study (reward vs action noise, vs friction, (ke, kd) heatmaps, sharpness)
+   for SHAC / SHAC-ASAM / PPO, and the noise sweep for the rho sweep.
+3. Writes every figure, ``results.json`` and ``report.md`` (with the training-time table) to
+   ``--out``.
+
+``--quick`` shrinks everything (few epochs, few rollouts) to check the pipeline on a CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from torchrl_shac.evaluation import plot_curves, robustness_study
+from torchrl_shac.evaluation.policies import load_policy
+from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sweep, summarize
+
+HERE = Path(__file__).resolve().parent
+
+
+def run(script: str, out: Path, args: list[str]) -> dict:
+    """Run a training example unless its summary says it is finished; return the summary."""
+    summary = out / "summary.json"
+    if summary.is_file():
+        s = json.loads(summary.read_text())
+        if s.get("epochs", 0) >= s.get("target_epochs", s.get("epochs", 0)):
+            return s
+    cmd = [sys.executable, str(HERE / script), *args, "--out", str(out), "--progress-bar", "false"]
+    print("+", " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True)
+    return json.loads(summary.read_text())
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="ant")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", default=None)
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--rho", type=float, default=0.75, help="SHAC-ASAM's rho (the paper: 0.75)")
+    p.add_argument("--rho-sweep", type=float, nargs="*", default=[0.25, 0.5, 1.0])
+    p.add_argument("--epochs", type=int, default=None, help="SHAC epochs (default: DiffRL's)")
+    p.add_argument("--ppo-epochs", type=int, default=None, help="PPO epochs (default: the PPO config's)")
+    p.add_argument("--rollouts", type=int, default=100)
+    p.add_argument("--quick", action="store_true", help="a tiny end-to-end check of the pipeline")
+    args = p.parse_args(argv)
+    out = Path(args.out or f"runs/paper_{args.env}")
+    common = ["--env", args.env, "--device", args.device]
+    extra, ppo_extra = [], []
+    if args.quick:
+        args.epochs, args.ppo_epochs, args.rollouts = args.epochs or 3, args.ppo_epochs or 2, min(args.rollouts, 4)
+        extra = ["--num-envs", "8", "--horizon", "8", "--critic-minibatches", "2", "--eval-envs", "4"]
+        ppo_extra = ["--num-envs", "16"]
+    if args.epochs:
+        extra += ["--epochs", str(args.epochs)]
+    if args.ppo_epochs:
+        ppo_extra += ["--epochs", str(args.ppo_epochs)]
+
+    summaries: dict[str, list[dict]] = {}
+    runs: dict[str, list[Path]] = {}
+    algos = {
+        "SHAC": ("train_shac.py", extra),
+        f"SHAC-ASAM (rho={args.rho:g})": ("train_shac_asam.py", [*extra, "--rho", str(args.rho)]),
+        "PPO": ("train_ppo.py", ppo_extra),
+    }
+    for label, (script, a) in algos.items():
+        tag = label.split(" ")[0].lower()
+        for seed in range(args.seeds):
+            d = out / "train" / f"{tag}_s{seed}"
+            s = run(script, d, [*common, "--seed", str(seed), *a])
+            summaries.setdefault(label, []).append(s)
+            runs.setdefault(label, []).append(d / "checkpoints" / "best_policy.pt")
+    rho_runs: dict[str, list[Path]] = {}
+    for rho in args.rho_sweep:
+        d = out / "train" / f"asam_rho{rho:g}_s0"
+        run("train_shac_asam.py", d, [*common, "--seed", "0", *extra, "--rho", str(rho)])
+        rho_runs[f"rho={rho:g}"] = [d / "checkpoints" / "best_policy.pt"]
+
+    max_steps = 50 if args.quick else None
+    results = robustness_study(args.env, runs, out, rollouts=args.rollouts, device=args.device,
+                               max_steps=max_steps, progress_bar=True)
+    # reward vs noise for the rho sweep (with the main SHAC-ASAM and SHAC for reference)
+    rho_curves = {}
+    for label, paths in {"SHAC": runs["SHAC"][:1], f"rho={args.rho:g}": runs[list(algos)[1]][:1], **rho_runs}.items():
+        rets = [action_noise_sweep(args.env, load_policy(pth, args.device), DEFAULT_NOISE_LEVELS,
+                                   rollouts=args.rollouts, device=args.device, max_steps=max_steps) for pth in paths]
+        rho_curves[label] = summarize(rets)
+    plot_curves(rho_curves, DEFAULT_NOISE_LEVELS, xlabel="noise strength $\\lambda$",
+                title=f"{args.env}: SHAC-ASAM rho sweep", path=out / f"{args.env}_rho_sweep.png")
+    lines = ["", "## Reward vs action noise for a rho sweep of SHAC-ASAM", "",
+             f"![rho sweep]({args.env}_rho_sweep.png)", "",
+             "| policy | " + " | ".join(f"λ={x:g}" for x in DEFAULT_NOISE_LEVELS) + " |",
+             "|---|" + "---:|" * len(DEFAULT_NOISE_LEVELS)]
+    for label, c in rho_curves.items():
+        lines.append(f"| {label} | " + " | ".join(f"{m:.1f}" for m in c["mean"].tolist()) + " |")
+    lines += ["", "## Training time", "", "| algorithm | seeds | env steps | wall clock (s) | time per epoch (s) | "
+              "final eval reward |", "|---|---:|---:|---:|---:|---:|"]
+    for label, ss in summaries.items():
+        wc = [s["wall_clock_s"] for s in ss]
+        fr = [s["final_eval_reward"] for s in ss]
+        tpe = [s.get("time_per_epoch_s", s["wall_clock_s"] / max(s["epochs"], 1)) for s in ss]
+        lines.append(f"| {label} | {len(ss)} | {ss[0]['env_steps']:,} | {sum(wc) / len(wc):.1f} | "
+                     f"{sum(tpe) / len(tpe):.3f} | {sum(fr) / len(fr):.1f} |")
+    with open(out / "report.md", "a") as f:
+        f.write("\n".join(lines) + "\n")
+    results["training"] = summaries
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=str))
+    print(f"report: {out / 'report.md'}")
+
+
+if __name__ == "__main__":
+    main()
