@@ -18,10 +18,9 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import newton
 import numpy as np
 import warp as wp
-
-import newton
 from newton._src.solvers.featherstone import kernels as _k
 from newton.solvers import SolverFeatherstone
 
@@ -401,7 +400,11 @@ class FeatherstoneStepper(SolverFeatherstone):
 
     def __init__(self, model: newton.Model, *, substeps: int) -> None:
         super().__init__(model, update_mass_matrix_interval=substeps, use_tile_gemm=False)
-        if self._has_joint_mimics or self.has_kinematic_bodies or self.descendant_free_distance_joint_indices is not None:
+        if (
+            self._has_joint_mimics
+            or self.has_kinematic_bodies
+            or self.descendant_free_distance_joint_indices is not None
+        ):
             raise NotImplementedError("FeatherstoneStepper supports plain trees with a FREE root only")
         self._cache: dict[str, wp.array] = {}
 
@@ -480,6 +483,33 @@ class ArticulatedSim:
         self.body_com = np.asarray(template.body_com, dtype=np.float32).reshape(-1, 3)
 
     # -------------------------------------------------------------------------------------
+    def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
+        """Ground-contact COM wrenches ``[body_count]`` (force, torque; world frame) of a state.
+
+        Forward only (no tape), the forces the first substep of the next control step would
+        apply; e.g. for contact-force diagnostics or AHAC's contact-threshold horizon.
+        """
+        m, dev = self.model, self.device
+        st = newton.State()
+        st.body_q = wp.zeros(m.body_count, dtype=wp.transform, device=dev)
+        st.body_qd = wp.zeros(m.body_count, dtype=wp.spatial_vector, device=dev)
+        newton.eval_fk(m, joint_q, joint_qd, st)
+        f = wp.zeros(m.body_count, dtype=wp.spatial_vector, device=dev)
+        dummy = wp.zeros(1, dtype=wp.float32, device=dev)
+        wp.launch(
+            ground_contact_kernel,
+            dim=self.num_envs * self.contacts.count,
+            inputs=[st.body_q, st.body_qd, m.body_com, self.cp_body, self.cp_point, self.cp_radius,
+                    self.contacts.count, self.bodies_per_world, params["contact_ke"], params["contact_kd"],
+                    params["contact_kf"], params["contact_mu"], 0.0, self.cp_ancestors, self.cp_n_ancestors,
+                    self.contacts.ancestors.shape[1], self.dofs_per_world, self.solver.articulation_H_start,
+                    wp.zeros(1, dtype=wp.spatial_vector, device=dev), wp.zeros(1, dtype=wp.vec3, device=dev)],
+            outputs=[f, dummy],
+            device=dev,
+        )  # fmt: skip
+        return f
+
+    # -------------------------------------------------------------------------------------
     def simulate(
         self,
         action: wp.array,
@@ -532,7 +562,16 @@ class ArticulatedSim:
         wp.launch(
             _k.convert_free_distance_joint_qd_public_to_internal,
             dim=nj,
-            inputs=[m.joint_type, m.joint_parent, m.joint_child, m.joint_qd_start, m.joint_X_p, body_q, m.body_com, joint_qd],
+            inputs=[
+                m.joint_type,
+                m.joint_parent,
+                m.joint_child,
+                m.joint_qd_start,
+                m.joint_X_p,
+                body_q,
+                m.body_com,
+                joint_qd,
+            ],
             outputs=[qd],
             device=dev,
         )

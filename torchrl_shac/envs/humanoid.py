@@ -79,7 +79,7 @@ class HumanoidEnv(LocomotionEnv):
         hinge = np.arange(n) >= 6
         # Newton's importer has already applied the file's joint attributes and class defaults,
         # which equal DiffRL's loader defaults (stiffness 5, damping 0.1, armature 0.007).
-        b.joint_damping = [d + self.limit_kd if h else 0.0 for d, h in zip(b.joint_damping, hinge)]
+        b.joint_damping = [d + self.limit_kd if h else 0.0 for d, h in zip(b.joint_damping, hinge, strict=True)]
         b.joint_limit_ke = [self.limit_ke if h else 0.0 for h in hinge]
         b.joint_limit_kd = [0.0] * n
         b.joint_target_ke = [0.0] * n
@@ -87,7 +87,9 @@ class HumanoidEnv(LocomotionEnv):
         b.joint_rest_q = list(b.joint_rest_q[:7]) + [0.0] * (len(b.joint_rest_q) - 7)
 
     def _compute_reward(self, obs, state, action, params):
-        d = torch.clamp(obs[:, 0] - (self.termination_height + self.termination_tolerance), -1.0, self.termination_tolerance)
+        d = torch.clamp(
+            obs[:, 0] - (self.termination_height + self.termination_tolerance), -1.0, self.termination_tolerance
+        )
         h_rew = torch.where(d < 0.0, -200.0 * d * d, self.height_rew_scale * d)
         return (
             obs[:, 5]

@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import torch
 import torch.nn.functional as F
+import warp as wp
 
 from torchrl_shac.envs.articulation import ArticulatedSim
 from torchrl_shac.envs.base import WarpEnv
@@ -187,6 +188,20 @@ class LocomotionEnv(WarpEnv):
             ],
             dim=-1,
         )
+
+    def contact_forces(self, state: Mapping[str, torch.Tensor], params: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Ground-contact wrenches on every body, ``[num_envs, bodies, 6]`` (force, torque about the
+        body COM; world frame), for a state/params pair such as ``td["state"]``, ``td["params"]``.
+        Not differentiable (diagnostics, contact-force thresholds)."""
+        from torchrl_shac.envs._bridge import to_warp
+
+        with torch.no_grad():
+            f = self.sim.contact_wrenches(
+                to_warp(state["joint_q"], False),
+                to_warp(state["joint_qd"], False),
+                {k: to_warp(params[k], False) for k in ("contact_ke", "contact_kd", "contact_kf", "contact_mu")},
+            )
+            return wp.to_torch(f).reshape(self.num_envs, self.sim.bodies_per_world, 6).clone()
 
     # index helpers for subclasses
     @property

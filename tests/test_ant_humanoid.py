@@ -1,0 +1,357 @@
+"""Ant and Humanoid (Newton Featherstone + own ground contact): specs, gradients, stability (CPU).
+
+The finite-difference checks compare autograd with central differences of the summed return of a
+short open-loop rollout along random unit directions. Everything runs in float32, so the rounding
+of the return bounds what a difference quotient can resolve. The absolute tolerance is that
+rounding floor, ``(3 sigma + 8 eps32 |R|) / h``, where ``sigma`` is the scatter of the return
+under perturbations of 1e-6 (measured: about 1 ulp for the Ant and 15 ulp for the Humanoid, whose
+144 substeps accumulate more rounding). Penalty contact is only piecewise smooth (the damper switches on at
+touch-down), so the contact checks start from states whose contact set does not change much over
+the horizon (a settled Ant, a Humanoid lowered onto its feet) and accept agreement at any of three
+step sizes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_shac.envs import list_envs, make_env
+
+ENVS = ["ant", "humanoid"]
+EPS32 = float(torch.finfo(torch.float32).eps)
+
+
+def _env(name: str, num_envs: int = 2, **kw):
+    kw.setdefault("seed", 1)
+    return make_env(name, num_envs=num_envs, device="cpu", **kw)
+
+
+def _rollout_return(env, td0, actions, state=None, params=None):
+    """Summed reward of an open-loop rollout (no resets) from ``td0``; ``actions`` is ``[T, n, a]``."""
+    x = td0.clone(False).exclude("next")
+    for k, v in (state or {}).items():
+        x["state", k] = v
+    for k, v in (params or {}).items():
+        x["params", k] = v
+    total = 0.0
+    for t in range(actions.shape[0]):
+        x["action"] = actions[t]
+        out = env.step(x)
+        total = total + out["next", "reward"].sum()
+        x = out["next"].exclude("reward", "done", "terminated", "truncated")
+    return total
+
+
+def _return_noise(fn, x0, u, delta=1e-6):
+    """Scatter of ``fn`` around a straight line over ``x0 + [-2..2] * delta * u`` (float32 rounding)."""
+    t = torch.arange(-2, 3, dtype=torch.float64) * delta
+    with torch.no_grad():
+        v = torch.tensor([float(fn(x0 + float(s) * u)) for s in t], dtype=torch.float64)
+    a = torch.stack([torch.ones_like(t), t], -1)
+    coef = torch.linalg.lstsq(a, v.unsqueeze(-1)).solution
+    return float((v - (a @ coef).squeeze(-1)).abs().max())
+
+
+def _directional_check(label, fn, x0, grad, u, hs, ret, rtol, noise=0.0):
+    ad = float((grad * u).sum())
+    report = []
+    ok = False
+    with torch.no_grad():
+        for h in hs:
+            fd = (float(fn(x0 + h * u)) - float(fn(x0 - h * u))) / (2 * h)
+            atol = (3 * noise + 8 * EPS32 * max(1.0, abs(ret))) / h
+            report.append(f"h={h:g}: fd={fd:.5g} (tol {rtol * abs(fd) + atol:.2g})")
+            ok |= abs(ad - fd) <= rtol * abs(fd) + atol
+    assert ok, f"{label}: autograd {ad:.5g} vs " + "; ".join(report)
+
+
+def _fd_suite(env, td0, T, amp, rtol, gen, *, contact_params: bool):
+    state0 = {k: td0["state", k].detach().clone() for k in env.state_keys}
+    params0 = {k: td0["params", k].detach().clone() for k in env.param_keys}
+    acts0 = (torch.rand(T, env.num_envs, env.action_dim, generator=gen) * 2 - 1) * amp
+    acts = acts0.clone().requires_grad_(True)
+    state = {k: v.clone().requires_grad_(True) for k, v in state0.items()}
+    params = {k: v.clone().requires_grad_(True) for k, v in params0.items()}
+    ret = _rollout_return(env, td0, acts, state, params)
+    ret.backward()
+    R = float(ret.detach())
+    assert math.isfinite(R) and env.num_nonfinite_grads == 0
+
+    def unit(shape, mask=None):
+        u = torch.randn(shape, generator=gen)
+        if mask is not None:
+            u = u * mask
+        return u / u.norm()
+
+    fa = lambda a: _rollout_return(env, td0, a, state0, params0)  # noqa: E731
+    noise = _return_noise(fa, acts0, unit(acts0.shape))
+    for i in range(2):
+        _directional_check(
+            f"action dir {i}", fa, acts0, acts.grad, unit(acts0.shape), (1e-2, 3e-3, 1e-3), R, rtol, noise
+        )
+    q0 = state0["joint_q"]
+    root = torch.zeros_like(q0)
+    root[:, :3] = 1.0
+    joints = torch.zeros_like(q0)
+    joints[:, 7:] = 1.0
+    fq = lambda q: _rollout_return(env, td0, acts0, {**state0, "joint_q": q}, params0)  # noqa: E731
+    _directional_check(
+        "root position", fq, q0, state["joint_q"].grad, unit(q0.shape, root), (1e-3, 3e-4, 1e-4), R, rtol, noise
+    )
+    _directional_check(
+        "joint angles", fq, q0, state["joint_q"].grad, unit(q0.shape, joints), (1e-3, 3e-4, 1e-4), R, rtol, noise
+    )
+    qd0 = state0["joint_qd"]
+    _directional_check("velocities", lambda v: _rollout_return(env, td0, acts0, {**state0, "joint_qd": v}, params0),
+                       qd0, state["joint_qd"].grad, unit(qd0.shape), (1e-2, 3e-3, 1e-3), R, rtol, noise)  # fmt: skip
+    names = ["action_strength"] + (["contact_ke", "contact_kd", "contact_kf", "contact_mu"] if contact_params else [])
+    for k in names:
+        h = 0.01 * env.nominal_params[k]
+        fp = lambda p, k=k: _rollout_return(env, td0, acts0, state0, {**params0, k: p})  # noqa: E731
+        ones = torch.ones_like(params0[k])
+        _directional_check(k, fp, params0[k], params[k].grad, ones, (h, h / 3, h / 10), R, rtol, noise)
+
+
+# --------------------------------------------------------------------------------------------- basics
+
+
+@pytest.mark.parametrize("name", ENVS)
+def test_registered_and_specs(name):
+    assert name in list_envs()
+    env = _env(name)
+    check_env_specs(env)
+    td = env.reset()
+    assert td["observation"].shape == (2, env.observation_dim)
+    assert td["state", "joint_q"].shape == (2, 7 + env.action_dim)
+    assert td["state", "joint_qd"].shape == (2, 6 + env.action_dim)
+    assert set(env.param_keys) == {"action_strength", "contact_ke", "contact_kd", "contact_kf", "contact_mu"}
+
+
+@pytest.mark.parametrize(
+    "name, dims, nominal",
+    [
+        ("ant", (37, 8, 16), {"action_strength": 200.0, "contact_ke": 4e4, "contact_kd": 1e4, "contact_kf": 3e3,
+                              "contact_mu": 0.75}),
+        ("humanoid", (76, 21, 48), {"action_strength": 0.35, "contact_ke": 2e4, "contact_kd": 5e3,
+                                    "contact_kf": 1e3, "contact_mu": 0.75}),
+    ],
+)  # fmt: skip
+def test_diffrl_constants(name, dims, nominal):
+    env = _env(name, stochastic_init=False)
+    assert (env.observation_dim, env.action_dim, env.substeps) == dims
+    assert env.frame_dt == pytest.approx(1 / 60) and env.episode_length == 1000
+    assert env.nominal_params == pytest.approx(nominal)
+    if name == "ant":
+        assert sum(env.sim.template.body_mass) == pytest.approx(182.2, rel=1e-2)  # density 1000
+
+
+@pytest.mark.parametrize("name", ENVS)
+def test_start_observation_layout(name):
+    env = _env(name, stochastic_init=False)
+    obs = env.reset()["observation"][0]
+    n = env.action_dim
+    assert obs[0] == pytest.approx(env.start_height)
+    assert torch.allclose(obs[1:5], torch.tensor([0.0, 0.0, 0.0, 1.0]))
+    assert torch.allclose(obs[5:11], torch.zeros(6))
+    assert torch.allclose(obs[11 : 11 + n], torch.tensor(env.start_joint_q, dtype=torch.float32))
+    assert obs[11 + 2 * n] == pytest.approx(1.0)  # up
+    assert obs[12 + 2 * n] == pytest.approx(1.0)  # heading towards +x
+    assert torch.allclose(obs[13 + 2 * n :], torch.zeros(n))
+
+
+def test_stochastic_init_ranges():
+    env = _env("ant", num_envs=64)
+    q, qd = env.reset()["state", "joint_q"], env.reset()["state", "joint_qd"]
+    assert (q[:, :3] - torch.tensor([0.0, 0.0, 0.75])).abs().max() <= 0.1 + 1e-6
+    assert torch.allclose(q[:, 3:7].norm(dim=-1), torch.ones(64), atol=1e-5)
+    assert q[:, 6].min() >= math.cos(math.pi / 48) - 1e-6  # rotation angle <= pi/24
+    start = torch.tensor(env.start_joint_q)
+    assert (q[:, 7:] - start).abs().max() <= 0.2 + 1e-6 and (q[:, 7:] - start).abs().max() > 0.15
+    assert qd.abs().max() <= 0.25 + 1e-6
+
+
+@pytest.mark.parametrize("name", ENVS)
+def test_termination_and_reward_at_start(name):
+    env = _env(name, stochastic_init=False)
+    td = env.reset()
+    td["action"] = torch.zeros(2, env.action_dim)
+    out = env.step(td)["next"]
+    assert not out["terminated"].any()
+    obs = out["observation"]
+    r = out["reward"][:, 0]
+    if name == "ant":
+        expected = obs[:, 5] + 0.1 * obs[:, 27] + obs[:, 28] + obs[:, 0] - 0.27
+    else:
+        d = torch.clamp(obs[:, 0] - 0.84, -1.0, 0.1)
+        expected = obs[:, 5] + 0.1 * obs[:, 53] + obs[:, 54] + torch.where(d < 0, -200 * d**2, 10 * d)
+    assert torch.allclose(r, expected, atol=1e-5)
+    # a torso below the termination height terminates (rule checked on the observation: a state
+    # that low would be pushed back up by the penetrating legs within the step)
+    low = obs.clone()
+    low[:, 0] = env.termination_height - 0.05
+    state = {k: out["state", k] for k in env.state_keys}
+    assert env._compute_terminated(low, state).all()
+    assert not env._compute_terminated(obs, state).any()
+    if name == "humanoid":  # DiffRL's invalid-value reset
+        bad = dict(state, joint_qd=torch.full_like(state["joint_qd"], 2e6))
+        assert env._compute_terminated(obs, bad).all()
+
+
+def test_contact_supports_weight_and_params_are_per_world():
+    env = _env("ant", stochastic_init=False)
+    env.set_physics_params(contact_ke=torch.tensor([4e4, 1e4]))
+    td = env.reset()
+    with torch.no_grad():
+        for _ in range(30):
+            td["action"] = torch.zeros(2, 8)
+            td = env.step(td)["next"]
+    f = env.contact_forces(td["state"], td["params"])
+    weight = sum(env.sim.template.body_mass) * 9.81
+    assert torch.allclose(f[..., 2].sum(-1), torch.full((2,), weight), rtol=0.03)
+    h = td["observation"][:, 0]
+    assert h[1] < h[0] - 5e-3  # the softer ground lets the ant sink deeper
+
+
+# --------------------------------------------------------------------------------------------- gradients
+
+
+@pytest.mark.parametrize("name, T", [("ant", 4), ("humanoid", 3)])
+def test_gradients_match_finite_differences_in_air(name, T):
+    env = _env(name)
+    td0 = env.reset()
+    q = td0["state", "joint_q"].clone()
+    q[:, 2] += 3.0
+    td0["state", "joint_q"] = q
+    _fd_suite(env, td0, T, amp=0.5, rtol=2e-2, gen=torch.Generator().manual_seed(0), contact_params=False)
+
+
+@pytest.mark.parametrize("name, T", [("ant", 4), ("humanoid", 3)])
+def test_gradients_match_finite_differences_in_contact(name, T):
+    gen = torch.Generator().manual_seed(0)
+    if name == "ant":  # settled on its feet
+        env = _env(name)
+        td0 = env.reset()
+        with torch.no_grad():
+            for _ in range(60):
+                td0["action"] = torch.zeros(2, env.action_dim)
+                td0 = env.step(td0)["next"]
+    else:  # lowered onto its feet
+        env = _env(name, stochastic_init=False)
+        td0 = env.reset()
+        q = td0["state", "joint_q"].clone()
+        q[:, 2] -= 0.07
+        td0["state", "joint_q"] = q
+    assert (env.contact_forces(td0["state"], td0["params"])[..., 2].sum(-1) > 0).all()
+    _fd_suite(env, td0, T, amp=0.2, rtol=5e-2, gen=gen, contact_params=True)
+
+
+def test_translation_invariance_of_the_gradient_in_contact():
+    """Shifting the ant horizontally shifts its trajectory: d x_T / d x_0 = 1, d y_T / d x_0 = 0.
+
+    Exact on flat ground, and sensitive to the adjoint of the RNEA pass with external forces
+    (Newton 1.8's ``eval_rigid_tau`` rewrites its input wrenches, which gave 5 % errors here).
+    """
+    env = _env("ant")
+    td = env.reset()
+    with torch.no_grad():
+        for _ in range(20):
+            td["action"] = torch.zeros(2, 8)
+            td = env.step(td)["next"]
+    q = td["state", "joint_q"].detach().clone().requires_grad_(True)
+    x = td.clone(False)
+    x["state", "joint_q"] = q
+    for t in range(3):
+        x["action"] = torch.full((2, 8), 0.3 * (-1) ** t)
+        x = env.step(x)["next"].exclude("reward", "done", "terminated", "truncated")
+    assert (env.contact_forces(x["state"], x["params"])[..., 2].sum(-1) > 0).all()
+    (g,) = torch.autograd.grad(x["state", "joint_q"][:, 0].sum(), q)
+    assert torch.allclose(g[:, 0], torch.ones(2), atol=2e-3)
+    assert torch.allclose(g[:, 1], torch.zeros(2), atol=2e-3)
+
+
+def _grad_norm_open_loop(env, td0, actions):
+    """|d(sum of rewards)/d actions| over a rollout with TorchRL's auto-resets."""
+    a = actions.clone().requires_grad_(True)
+    td = td0.clone(False)
+    total = 0.0
+    for t in range(a.shape[0]):
+        td["action"] = a[t]
+        td, td_next = env.step_and_maybe_reset(td)
+        total = total + td["next", "reward"].sum()
+        td = td_next
+    total.backward()
+    return float(a.grad.norm())
+
+
+@pytest.mark.parametrize("name, n", [("ant", 4), ("humanoid", 2)])
+def test_32_step_gradient_is_finite_and_close_to_8_step(name, n):
+    env = _env(name, num_envs=n)
+    td0 = env.reset()
+    with torch.no_grad():
+        for _ in range(10):
+            td0["action"] = torch.zeros(n, env.action_dim)
+            td0 = env.step_and_maybe_reset(td0)[1]
+    gen = torch.Generator().manual_seed(3)
+    actions = torch.rand(32, n, env.action_dim, generator=gen) * 2 - 1
+    g8 = _grad_norm_open_loop(env, td0, actions[:8])
+    g32 = _grad_norm_open_loop(env, td0, actions)
+    assert math.isfinite(g32) and g8 > 0
+    assert 1e-3 < g32 / g8 < 1e3, (g8, g32)
+    assert env.num_nonfinite_grads == 0
+
+
+# --------------------------------------------------------------------------------------------- stability
+
+
+def _random_rollout(env, steps, gen):
+    td = env.reset()
+    worst = 0.0
+    with torch.no_grad():
+        for _ in range(steps):
+            td["action"] = torch.rand(env.num_envs, env.action_dim, generator=gen) * 2 - 1
+            td, td_next = env.step_and_maybe_reset(td)
+            obs, rew = td["next", "observation"], td["next", "reward"]
+            assert torch.isfinite(obs).all() and torch.isfinite(rew).all()
+            worst = max(worst, float(obs.abs().max()))
+            td = td_next
+    return worst
+
+
+@pytest.mark.parametrize("name, n, steps", [("ant", 4, 120), ("humanoid", 2, 60)])
+def test_random_actions_stay_finite(name, n, steps):
+    env = _env(name, num_envs=n)
+    worst = _random_rollout(env, steps, torch.Generator().manual_seed(0))
+    assert env.num_nonfinite_resets == 0
+    assert worst < 1e3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ENVS)
+def test_random_actions_256_worlds_1000_steps(name):
+    env = _env(name, num_envs=256)
+    _random_rollout(env, 1000, torch.Generator().manual_seed(0))
+    assert env.num_nonfinite_resets == 0
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.parametrize("name", ENVS)
+def test_gpu_step_and_backward(name):
+    env = make_env(name, num_envs=8, device="cuda:0", seed=0)
+    td = env.reset()
+    a = torch.zeros(8, env.action_dim, device="cuda:0", requires_grad=True)
+    td["action"] = a
+    out = env.step(td)
+    out["next", "reward"].sum().backward()
+    assert torch.isfinite(a.grad).all()
+    cpu = _env(name, num_envs=8, seed=0)
+    tdc = cpu.reset()
+    tdc["state", "joint_q"] = td["state", "joint_q"].cpu()
+    tdc["state", "joint_qd"] = td["state", "joint_qd"].cpu()
+    tdc["action"] = torch.zeros(8, env.action_dim)
+    outc = cpu.step(tdc)
+    assert torch.allclose(outc["next", "state", "joint_q"], out["next", "state", "joint_q"].cpu(), atol=1e-4)
