@@ -107,6 +107,24 @@ def _body_ancestor_dofs(builder: newton.ModelBuilder, body: int) -> list[int]:
     return sorted(dofs)
 
 
+def _dof_pair_bodies(builder: newton.ModelBuilder) -> tuple[np.ndarray, np.ndarray]:
+    """For every dof pair ``(k, l)`` of one robot, the bodies moved by both (padded with -1)."""
+    if list(builder.joint_child) != list(range(builder.body_count)):
+        raise NotImplementedError("expects joint i to be the inbound joint of body i")
+    n = builder.joint_dof_count
+    moves = np.zeros((n, builder.body_count), dtype=bool)  # moves[k, b]: dof k is on b's root path
+    for b in range(builder.body_count):
+        moves[_body_ancestor_dofs(builder, b), b] = True
+    both = moves[:, None, :] & moves[None, :, :]
+    count = both.sum(-1).astype(np.int32).reshape(-1)
+    width = max(1, int(count.max()))
+    table = np.full((n * n, width), -1, dtype=np.int32)
+    for e, row in enumerate(both.reshape(n * n, -1)):
+        idx = np.flatnonzero(row)
+        table[e, : len(idx)] = idx
+    return table, count
+
+
 def contact_points_from_shapes(builder: newton.ModelBuilder) -> ContactTemplate:
     """dflex's contact points: a sphere's centre, a capsule's two end-sphere centres (both with
     the shape radius) and a box's eight corners (radius 0), in the frame of the owning body."""
@@ -273,20 +291,6 @@ def _actuation_kernel(
 
 
 @wp.kernel
-def _implicit_joint_damping_kernel(
-    joint_damping: wp.array(dtype=wp.float32),
-    dofs_per_world: int,
-    H_start: wp.array(dtype=wp.int32),
-    dt: float,
-    H_out: wp.array(dtype=wp.float32),
-):
-    tid = wp.tid()
-    world = tid // dofs_per_world
-    j = tid - world * dofs_per_world
-    wp.atomic_add(H_out, H_start[world] + j * dofs_per_world + j, dt * joint_damping[tid])
-
-
-@wp.kernel
 def _eval_rigid_tau(
     articulation_start: wp.array(dtype=int),
     articulation_end: wp.array(dtype=int),
@@ -368,6 +372,60 @@ def _eval_rigid_tau(
         )
         if parent >= 0:
             body_ft_s[parent] = body_ft_s[parent] + f_s
+
+
+@wp.kernel
+def _joint_space_inertia_kernel(
+    joint_S_s: wp.array(dtype=wp.spatial_vector),
+    body_I_s: wp.array(dtype=wp.spatial_matrix),
+    pair_bodies: wp.array(dtype=wp.int32),
+    pair_count: wp.array(dtype=wp.int32),
+    max_pair_bodies: int,
+    dofs_per_world: int,
+    bodies_per_world: int,
+    H_start: wp.array(dtype=wp.int32),
+    H: wp.array(dtype=wp.float32),
+):
+    """``H[k, l] = sum_b S_k . (I_b S_l)`` over the bodies ``b`` that both dofs move (CRBA).
+
+    One thread per matrix entry. The same matrix as Newton's ``J^T M J`` with a block-diagonal
+    ``M`` (``eval_rigid_jacobian``/``eval_rigid_mass``/two ``eval_dense_gemm_batched``), without
+    the dense products over ``M``'s zero blocks, which dominated the forward and backward time.
+    """
+    tid = wp.tid()
+    dd = dofs_per_world * dofs_per_world
+    world = tid // dd
+    e = tid - world * dd
+    k = e // dofs_per_world
+    l = e - k * dofs_per_world
+    sk = joint_S_s[world * dofs_per_world + k]
+    sl = joint_S_s[world * dofs_per_world + l]
+    idx = H_start[world] + e
+    for i in range(pair_count[e]):
+        b = world * bodies_per_world + pair_bodies[e * max_pair_bodies + i]
+        wp.atomic_add(H, idx, wp.dot(sk, body_I_s[b] * sl))
+
+
+@wp.kernel
+def _system_matrix_kernel(
+    H: wp.array(dtype=wp.float32),
+    joint_damping: wp.array(dtype=wp.float32),
+    dofs_per_world: int,
+    H_start: wp.array(dtype=wp.int32),
+    dt: float,
+    H_out: wp.array(dtype=wp.float32),
+):
+    """``H_out = H + dt * diag(joint_damping)``: passive joint damping backward-Euler."""
+    tid = wp.tid()
+    dd = dofs_per_world * dofs_per_world
+    world = tid // dd
+    e = tid - world * dd
+    k = e // dofs_per_world
+    l = e - k * dofs_per_world
+    v = H[H_start[world] + e]
+    if k == l:
+        v = v + dt * joint_damping[world * dofs_per_world + k]
+    H_out[H_start[world] + e] = v
 
 
 # ---------------------------------------------------------------------------------------------
@@ -479,6 +537,10 @@ class ArticulatedSim:
         self.cp_ancestors = wp.array(ct.ancestors.reshape(-1), dtype=wp.int32, device=dev)
         self.cp_n_ancestors = wp.array(ct.n_ancestors, dtype=wp.int32, device=dev)
         self.solver = FeatherstoneStepper(m, substeps=self.substeps)
+        pb, pc = _dof_pair_bodies(template)
+        self.pair_bodies = wp.array(pb.reshape(-1), dtype=wp.int32, device=dev)
+        self.pair_count = wp.array(pc, dtype=wp.int32, device=dev)
+        self.max_pair_bodies = int(pb.shape[1])
         #: body COM in body frame of each template body, [bodies_per_world, 3]
         self.body_com = np.asarray(template.body_com, dtype=np.float32).reshape(-1, 3)
 
@@ -599,52 +661,29 @@ class ArticulatedSim:
             )  # fmt: skip
             # ---- joint-space inertia, once per control step
             if i == 0:
-                J = s.buf("J", s.J_size, wp.float32, rg, zero=True)
-                M = s.buf("M", s.M_size, wp.float32, rg, zero=True)
-                P = s.buf("P", s.J_size, wp.float32, rg, zero=True)
                 H = s.buf("H", s.H_size, wp.float32, rg, zero=True)
                 wp.launch(
-                    _k.eval_rigid_jacobian,
-                    dim=na,
-                    inputs=[m.articulation_start, m.articulation_end, s.articulation_J_start, m.joint_ancestor,
-                            m.joint_qd_start, S_s],
-                    outputs=[J],
-                    device=dev,
-                )  # fmt: skip
-                wp.launch(
-                    _k.eval_rigid_mass,
-                    dim=na,
-                    inputs=[m.articulation_start, m.articulation_end, s.articulation_M_start, I_s],
-                    outputs=[M],
-                    device=dev,
-                )
-                wp.launch(
-                    _k.eval_dense_gemm_batched,
-                    dim=na,
-                    inputs=[s.articulation_M_rows, s.articulation_J_cols, s.articulation_J_rows, False, False,
-                            s.articulation_M_start, s.articulation_J_start, s.articulation_J_start, M, J],
-                    outputs=[P],
-                    device=dev,
-                )  # fmt: skip
-                wp.launch(
-                    _k.eval_dense_gemm_batched,
-                    dim=na,
-                    inputs=[s.articulation_J_cols, s.articulation_J_cols, s.articulation_J_rows, True, False,
-                            s.articulation_J_start, s.articulation_J_start, s.articulation_H_start, J, P],
+                    _joint_space_inertia_kernel,
+                    dim=self.num_envs * self.dofs_per_world * self.dofs_per_world,
+                    inputs=[S_s, I_s, self.pair_bodies, self.pair_count, self.max_pair_bodies, self.dofs_per_world,
+                            self.bodies_per_world, s.articulation_H_start],
                     outputs=[H],
                     device=dev,
                 )  # fmt: skip
             # ---- system matrix of this substep: H (+ dt * C)
             if self.implicit_contact:
+                if i == 0:  # passive joint damping, backward-Euler: H + dt * diag(damping)
+                    H_damped = s.buf("H_damped", s.H_size, wp.float32, rg)
+                    wp.launch(
+                        _system_matrix_kernel,
+                        dim=self.num_envs * self.dofs_per_world * self.dofs_per_world,
+                        inputs=[H, m.joint_damping, self.dofs_per_world, s.articulation_H_start, dt],
+                        outputs=[H_damped],
+                        device=dev,
+                    )
+                # + dt * (active contact dampers / sticking friction), added by the contact kernel
                 Hs = s.buf("Hs", s.H_size, wp.float32, rg)
-                wp.copy(Hs, H)
-                wp.launch(
-                    _implicit_joint_damping_kernel,
-                    dim=nd,
-                    inputs=[m.joint_damping, self.dofs_per_world, s.articulation_H_start, dt],
-                    outputs=[Hs],
-                    device=dev,
-                )
+                wp.copy(Hs, H_damped)
             else:
                 Hs = H
             # ---- ground contact
@@ -684,6 +723,9 @@ class ArticulatedSim:
                             s.joint_armature_effective],
                     outputs=[L],
                     device=dev,
+                    # its adjoint is a no-op (Newton differentiates the solve through H directly), so
+                    # keep it off the tape: the backward pass would only replay the factorization
+                    record_tape=False,
                 )  # fmt: skip
             qdd = s.buf("qdd", nd, wp.float32, rg, zero=True)
             tmp = s.buf("solve_tmp", nd, wp.float32, rg, zero=True)

@@ -195,7 +195,7 @@ class LocomotionEnv(WarpEnv):
         Not differentiable (diagnostics, contact-force thresholds)."""
         from torchrl_shac.envs._bridge import to_warp
 
-        with torch.no_grad():
+        with torch.no_grad(), self.torch_stream():
             f = self.sim.contact_wrenches(
                 to_warp(state["joint_q"], False),
                 to_warp(state["joint_qd"], False),
