@@ -13,9 +13,12 @@ pytestmark = [pytest.mark.gpu, pytest.mark.skipif(not torch.cuda.is_available(),
 
 @pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant", "humanoid"] if n in list_envs()])
 def test_cuda_matches_cpu_forward_and_gradient(name):
+    # the same start state on both devices (CPU and CUDA generators draw different numbers)
+    start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
+
     def run(device):
         env = make_env(name, num_envs=4, device=device, seed=0)
-        td = env.reset()
+        td = start.clone().to(device)
         a = torch.full((4, env.action_dim), 0.3, device=device, requires_grad=True)
         total = 0.0
         for t in range(4):
