@@ -11,7 +11,7 @@ action noise, so a longer window extends a shorter one):
 
 * ``random policy``: SHAC's actor (DiffRL's MLP sizes, ``tanh`` Gaussian, log-std -1) at init;
   norm of the gradient w.r.t. the policy parameters.
-* ``trained policy``: the same actor after ``--train-iters`` short-horizon actor updates
+* ``after N actor updates``: the same actor after ``--train-iters`` short-horizon actor updates
   (Adam 2e-3, 16-step windows, gradient norm clipped to 1, no critic).
 * ``ASAM-perturbed``: the trained policy moved to SHAC-ASAM's ascent point
   ``w + rho T^2 g / |T g|`` with ``T = |w|`` and ``rho = 0.5``.
@@ -157,7 +157,7 @@ def run_env(name: str, args) -> dict:
                            "seconds": time.perf_counter() - t0}  # fmt: skip
         print(f"  {name}: trained {args.train_iters} iters, mean reward {hist[0]:.3f} -> {hist[-1]:.3f}", flush=True)
         td1 = _warm_start(env, actor, args.warmup, args.seed + 3)
-        curve("trained policy", lambda h: policy_grad_norm(env, td1, actor, h, args.seed + 4))
+        curve(f"after {args.train_iters} actor updates", lambda h: policy_grad_norm(env, td1, actor, h, args.seed + 4))
         pert = asam_perturbed(actor, env, td1, 32, args.seed + 4)
         curve("ASAM-perturbed (rho 0.5)", lambda h: policy_grad_norm(env, td1, pert, h, args.seed + 4))
     out["nonfinite_grads"] = env.num_nonfinite_grads

@@ -7,8 +7,8 @@ rounding floor, ``(3 sigma + 8 eps32 |R|) / h``, where ``sigma`` is the scatter 
 under perturbations of 1e-6 (measured: about 1 ulp for the Ant and 15 ulp for the Humanoid, whose
 144 substeps accumulate more rounding). Penalty contact is only piecewise smooth (the damper switches on at
 touch-down), so the contact checks start from states whose contact set does not change much over
-the horizon (a settled Ant, a Humanoid lowered onto its feet) and accept agreement at any of three
-step sizes.
+the horizon (a settled Ant; a Humanoid lowered onto its feet while moving forward and down) and
+accept agreement at any of three step sizes.
 """
 
 from __future__ import annotations
@@ -66,6 +66,7 @@ def _directional_check(label, fn, x0, grad, u, hs, ret, rtol, noise=0.0):
             atol = (3 * noise + 8 * EPS32 * max(1.0, abs(ret))) / h
             report.append(f"h={h:g}: fd={fd:.5g} (tol {rtol * abs(fd) + atol:.2g})")
             ok |= abs(ad - fd) <= rtol * abs(fd) + atol
+    print(f"{label:16s} autograd {ad: .5g} | " + "; ".join(report))  # shown with pytest -s
     assert ok, f"{label}: autograd {ad:.5g} vs " + "; ".join(report)
 
 
@@ -239,12 +240,16 @@ def test_gradients_match_finite_differences_in_contact(name, T):
             for _ in range(60):
                 td0["action"] = torch.zeros(2, env.action_dim)
                 td0 = env.step(td0)["next"]
-    else:  # lowered onto its feet
+    else:  # lowered onto its feet, moving forward and down (feet slide, dampers engage)
         env = _env(name, stochastic_init=False)
         td0 = env.reset()
         q = td0["state", "joint_q"].clone()
         q[:, 2] -= 0.07
         td0["state", "joint_q"] = q
+        qd = td0["state", "joint_qd"].clone()
+        qd[:, 0] = 0.5
+        qd[:, 2] = -0.3
+        td0["state", "joint_qd"] = qd
     assert (env.contact_forces(td0["state"], td0["params"])[..., 2].sum(-1) > 0).all()
     _fd_suite(env, td0, T, amp=0.2, rtol=5e-2, gen=gen, contact_params=True)
 

@@ -29,6 +29,12 @@ class AntEnv(LocomotionEnv):
       per ant) against ``z = 0``, nominal ``ke 4e4, kd 1e4, kf 3e3, mu 0.75`` per world
       (``("params", "contact_*")``); see :func:`~torchrl_shac.envs.articulation.ground_contact_kernel`.
       Friction is clamped to ``mu (fn + fd)`` (normal plus damping force), as in dflex.
+    * Integration: semi-implicit Euler with the mass matrix formed once per control step, as
+      dflex, except that the contact dampers, sticking friction and joint damping are integrated
+      backward-Euler (``implicit_contact=True``, the default; ``False`` gives dflex's explicit
+      update). Same forces, different time discretization: explicitly these dampers are unstable
+      on light links at DiffRL's ``kd`` and substeps, which blows up the gradients (not the
+      forward pass); see :mod:`torchrl_shac.envs.articulation`.
     * Start: root at height 0.75 with identity rotation (DiffRL's -90 deg about x only maps its
       z-up asset into its y-up world), joints ``[0, 1, 0, -1, 0, -1, 0, 1]``; stochastic init as in
       :meth:`~torchrl_shac.envs.locomotion.LocomotionEnv._sample_initial_state`.

@@ -5,11 +5,40 @@
 * :func:`ground_contact_kernel` is a dedicated penalty contact of every contact sphere against the
   ``z = 0`` plane with per-world ``ke, kd, kf, mu`` (dflex's model), evaluated at every substep and
   applied as a body wrench.
-* :class:`FeatherstoneStepper` runs Newton's Featherstone (reduced-coordinate) kernels in an order
-  that a ``wp.Tape`` differentiates exactly over many steps (per-step mass-matrix buffers, fresh
-  intermediates), with the velocity-dependent contact forces treated backward-Euler.
-* :class:`ArticulatedSim` ties them together: ``num_envs`` replicated worlds, one call of
-  :meth:`ArticulatedSim.simulate` per control step.
+* :class:`ArticulatedSim` steps ``num_envs`` replicated worlds, one call of
+  :meth:`ArticulatedSim.simulate` per control step, with Newton's Featherstone (reduced-coordinate)
+  kernels sequenced so that a ``wp.Tape`` differentiates many steps exactly.
+
+Why not ``SolverFeatherstone.step`` itself (Newton 1.8):
+
+1. it keeps one set of mass-matrix buffers ``M, J, P, H, L`` per solver and rewrites them at every
+   update, so a tape over several control steps backpropagates every step with the last step's
+   matrices; here each control step gets its own;
+2. its RNEA backward pass (``eval_rigid_tau``) rewrites its input wrenches ``body_f_ext`` in place
+   (public COM wrench -> solve frame). Warp's adjoint kernel replays the forward pass and reads the
+   rewritten values, so gradients of anything an external force multiplies (positions, motion
+   subspaces) are wrong as soon as there is contact: a horizontal shift of a standing Ant gave
+   ``d x_T / d x_0 = 1.05`` instead of 1. :func:`_eval_rigid_tau` is the same computation without
+   the rewrite;
+3. it forms ``H = J^T M J`` with two dense GEMMs over a block-diagonal ``M``; they were ~40 % of the
+   CPU forward+backward time. :func:`_joint_space_inertia_kernel` sums ``S_k . I_b S_l`` over the
+   bodies both dofs move (CRBA), one thread per matrix entry;
+4. it also rewrites ``state_in.body_q``; here every intermediate is a fresh array when recording.
+
+Time discretization: semi-implicit Euler like Newton and dflex (``qd += dt qdd; q += dt qd``), the
+mass matrix formed on the first substep of every control step (dflex's ``MM_caching_frequency =
+substeps``), contact forces at every substep. One change, on by default (``implicit_contact``):
+the velocity-dependent forces that are stiff — the contact dampers while a point approaches the
+ground, friction on each axis while it sticks, and the joint damping — are integrated
+backward-Euler, linearized: the substep solves ``(H + dt C) qdd = tau`` with ``C`` the Jacobian of
+those forces w.r.t. ``qd`` (``kd J_c^T n n^T J_c`` per active contact, likewise ``kf`` per sticking
+axis, ``diag(damping)``). The forces are dflex's; only their time discretization differs, by
+``O(dt)``. Explicitly, a damper is stable only while ``dt kd < 2 m_eff`` (the effective mass at the
+contact point); a Humanoid toe has ``m_eff`` of about 0.5 kg (foot inertia about the ankle plus
+armature 0.006), so ``dt kd / m_eff`` is about 3.5 at DiffRL's ``kd = 5e3`` and 48 substeps, and
+although the forward pass stays bounded (the one-sided damper switches off when it overshoots),
+its linearization is not: the 16-step action gradient of a standing Humanoid reached 1e9 (1.2
+with the implicit update), a fallen Ant's 1e16 after 64 steps (about 4).
 """
 
 from __future__ import annotations
@@ -433,24 +462,10 @@ def _system_matrix_kernel(
 
 
 class FeatherstoneStepper(SolverFeatherstone):
-    """Newton's ``SolverFeatherstone`` kernels, sequenced for exact tapes and stiff contact.
-
-    Newton's own :meth:`~newton.solvers.SolverFeatherstone.step` is not used: it keeps one set of
-    mass-matrix buffers ``M, J, P, H, L`` per solver and rewrites them at every update (a tape over
-    several steps then backpropagates every step with the last step's matrices), and it rewrites
-    ``state_in.body_q``. :meth:`control_step` launches the same kernels (Newton 1.8) in the same
-    order, with
-
-    * fresh arrays for every intermediate when recording (reused buffers otherwise);
-    * the mass matrix ``H = J^T M J`` formed once per control step, on its first substep
-      (``update_mass_matrix_interval = substeps``, dflex's ``MM_caching_frequency``);
-    * FREE-joint velocities kept in Featherstone's internal basis between substeps (converted
-      from/to Newton's public COM convention once per control step);
-    * ground contact from :func:`ground_contact_kernel` at every substep, and, when
-      ``implicit_contact``, a per-substep system matrix ``H + dt * C`` (``C`` = the velocity
-      Jacobian of the active contact dampers/sticking friction, and of the joint damping),
-      factored every substep, so that stiff dampers on light links cannot make the explicit
-      update (and its linearization) unstable.
+    """Newton's ``SolverFeatherstone`` as a holder of the model-derived index arrays (articulation
+    offsets of the dense joint-space matrices, spatial inertias, armature) and of the scratch
+    buffers reused when a step is not recorded. :class:`ArticulatedSim` launches the kernels; the
+    solver's own :meth:`step` is not used (see the module docstring).
 
     Only trees of FREE, REVOLUTE, PRISMATIC, BALL and D6 joints without mimic constraints or
     kinematic bodies are supported.

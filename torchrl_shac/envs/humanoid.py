@@ -41,6 +41,12 @@ class HumanoidEnv(LocomotionEnv):
       10 and Newton's ``limit_kd`` is 0. The stiffness pulls towards the start pose (all zeros).
     * Contact: 35 contact spheres (head and hands, both ends of every capsule) against ``z = 0``,
       nominal ``ke 2e4, kd 5e3, kf 1e3, mu 0.75`` per world.
+    * Integration: semi-implicit Euler with the mass matrix formed once per control step, as
+      dflex, except that the contact dampers, sticking friction and joint damping are integrated
+      backward-Euler (``implicit_contact=True``, the default; ``False`` gives dflex's explicit
+      update). Same forces, different time discretization: explicitly these dampers are unstable
+      on light links at DiffRL's ``kd`` and substeps, which blows up the gradients (not the
+      forward pass); see :mod:`torchrl_shac.envs.articulation`.
     * Start: root (torso origin) at height 1.35, identity rotation, joints 0; stochastic init as
       in :meth:`~torchrl_shac.envs.locomotion.LocomotionEnv._sample_initial_state`.
     * Observation (76): see :mod:`torchrl_shac.envs.locomotion` (z-up; raw root quaternion; the
