@@ -61,6 +61,15 @@ class LocomotionEnv(WarpEnv):
 
     Subclasses set the class constants below and may override :meth:`_configure_template` (joint
     constants), :meth:`_compute_reward` and :meth:`_compute_terminated`.
+
+    Keyword Args:
+        implicit_contact: integrate the contact dampers, sticking friction and joint damping
+            backward-Euler (default ``True``); ``False`` gives dflex's fully explicit update, whose
+            gradients blow up on these robots (see :mod:`torchrl_shac.envs.articulation`).
+        **kwargs: :class:`~torchrl_shac.envs.base.WarpEnv`'s (``num_envs``, ``device``, ``seed``, ...).
+
+    The physics parameters ``action_strength``, ``contact_ke``, ``contact_kd``, ``contact_kf`` and
+    ``contact_mu`` are per world (``("params", name)``) and receive gradients.
     """
 
     #: MJCF asset path and density override (``None`` keeps the file's / Newton's default)
