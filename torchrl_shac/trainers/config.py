@@ -59,7 +59,7 @@ class SHACConfig:
     rho: float = 0.05
     """Radius of the sharpness-aware neighbourhood (the paper uses 0.75 for ASAM on Ant)."""
     eta: float = 0.01
-    """ASAM's T = |theta| + eta offset (so that zero weights are perturbed too)."""
+    """ASAM's offset in ``T = |theta| + eta`` (so that zero weights are perturbed too)."""
     looksam_k: int = 5
     """LookSAM: recompute the sharpness direction every k-th update."""
     looksam_alpha: float = 0.7
