@@ -49,7 +49,6 @@ Design decisions (where this differs from, or pins down, rl_games):
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import time
@@ -71,6 +70,7 @@ from torchrl.objectives.value import GAE
 from torchrl_shac.envs import make_env
 from torchrl_shac.modules.networks import StateIndependentNormalScale
 from torchrl_shac.trainers.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_shac.trainers.loop import EpisodeTracker, TrainingLoop, make_logger
 from torchrl_shac.trainers.running_stats import RunningMeanStd
 from torchrl_shac.trainers.shac import OBS_NORM_KEY, evaluate_policy
 
@@ -459,26 +459,8 @@ def _gaussian_kl(mu0: torch.Tensor, sigma0: torch.Tensor, mu1: torch.Tensor, sig
     return kl.sum(-1).mean()
 
 
-def _make_logger(cfg: PPOConfig, out_dir: Path):
-    if cfg.logger == "none":
-        return None
-    name = f"{cfg.env}_ppo_s{cfg.seed}"
-    if cfg.logger == "csv":
-        from torchrl.record.loggers.csv import CSVLogger
-
-        return CSVLogger(exp_name=name, log_dir=str(out_dir / "logs"))
-    if cfg.logger == "tensorboard":
-        from torchrl.record.loggers.tensorboard import TensorboardLogger
-
-        return TensorboardLogger(exp_name=name, log_dir=str(out_dir / "logs"))
-    from torchrl.record.loggers.wandb import WandbLogger
-
-    offline = os.environ.get("WANDB_MODE", "offline") == "offline"
-    return WandbLogger(exp_name=name, offline=offline, save_dir=str(out_dir), project=cfg.wandb_project)
-
-
 # ---------------------------------------------------------------------------------------------- trainer
-class PPOTrainer:
+class PPOTrainer(TrainingLoop):
     """Trains the PPO baseline (see the module docstring for the loop and the design).
 
     Args:
@@ -504,6 +486,9 @@ class PPOTrainer:
         >>> summary["epochs"], summary["env_steps"]
         (2, 32)
     """
+
+    algorithm = "ppo"
+    history_keys = ("train_episode_reward", "eval_reward", "loss_objective", "loss_critic", "kl", "lr")
 
     def __init__(self, config: PPOConfig, *, env: EnvBase | None = None, eval_env: EnvBase | None = None) -> None:
         config.validate()
@@ -542,18 +527,10 @@ class PPOTrainer:
             self.env, self.actor, frames_per_batch=cfg.batch_size, total_frames=-1, device=self.device,
             exploration_type=ExplorationType.RANDOM, trust_policy=True, auto_register_policy_transforms=False,
         )
-        self.logger = _make_logger(cfg, self.out_dir)
-
-        self.epoch = 0
-        self.env_steps = 0
-        self.wall_clock = 0.0
-        self.best_eval_reward = -math.inf
-        self.initial_eval_reward: float | None = None
-        self.last_eval_reward: float | None = None
-        self.skipped_updates = 0
-        self.history: list[dict[str, float]] = []
-        self._ep_return = torch.zeros(cfg.num_envs, device=self.device)
-        self._recent_returns: list[float] = []
+        self.logger = make_logger(cfg.logger, f"{cfg.env}_ppo_s{cfg.seed}", self.out_dir,
+                                  wandb_project=cfg.wandb_project)
+        self._init_counters()
+        self.episodes = EpisodeTracker(cfg.num_envs, self.device)
         self._mid_epoch = False
 
     # ------------------------------------------------------------------ one epoch
@@ -565,16 +542,6 @@ class PPOTrainer:
     def _set_lr(self, lr: float) -> None:
         for g in self.optim.param_groups:
             g["lr"] = lr
-
-    def _track_episodes(self, data: TensorDictBase) -> None:
-        reward = data["next", "reward"].squeeze(-1)
-        done = data["next", "done"].squeeze(-1)
-        for t in range(reward.shape[1]):
-            self._ep_return += reward[:, t]
-            if done[:, t].any():
-                self._recent_returns.extend(self._ep_return[done[:, t]].tolist())
-                self._ep_return = torch.where(done[:, t], torch.zeros_like(self._ep_return), self._ep_return)
-        self._recent_returns = self._recent_returns[-100:]
 
     @torch.no_grad()
     def _advantages(self, data: TensorDictBase) -> TensorDictBase:
@@ -639,7 +606,7 @@ class PPOTrainer:
             self._set_lr(cfg.lr + (cfg.min_lr - cfg.lr) * self.epoch / cfg.epochs)
         # 1. collect num_envs x horizon steps with the stochastic policy (no gradients)
         data = self.collector.next().to(self.device)
-        self._track_episodes(data)
+        self.episodes.update(data["next", "reward"].squeeze(-1), data["next", "done"].squeeze(-1))
         reward_mean = float(data["next", "reward"].mean())
         # 2. scaled rewards -> GAE advantages and value targets
         data = self._advantages(data)
@@ -655,8 +622,8 @@ class PPOTrainer:
         self._mid_epoch = False
         metrics.update(reward_mean=reward_mean, lr=self.lr, epoch_time_s=dt, env_steps_per_s=cfg.batch_size / dt,
                        action_std=float(self.nets.scale.log_std.detach().exp().mean()))
-        if self._recent_returns:
-            metrics["train_episode_reward"] = sum(self._recent_returns) / len(self._recent_returns)
+        if self.episodes.mean is not None:
+            metrics["train_episode_reward"] = self.episodes.mean
         return metrics
 
     # ------------------------------------------------------------------ evaluation
@@ -667,16 +634,6 @@ class PPOTrainer:
         return float(evaluate_policy(self.eval_env, self.policy).mean())
 
     # ------------------------------------------------------------------ checkpoints
-    @property
-    def checkpoint_path(self) -> Path:
-        """``out_dir/checkpoints/last.pt``."""
-        return self.out_dir / "checkpoints" / "last.pt"
-
-    @property
-    def best_policy_path(self) -> Path:
-        """``out_dir/checkpoints/best_policy.pt``."""
-        return self.out_dir / "checkpoints" / "best_policy.pt"
-
     def _rng_state(self) -> dict[str, Any]:
         state = {"torch": torch.get_rng_state()}
         gen = getattr(self.env, "_generator", None)
@@ -718,14 +675,8 @@ class PPOTrainer:
             "optim": self.optim.state_dict(),
             "collector": self.collector.state_dict(),
             "carrier": None if carrier is None else carrier.clone(),
-            "wall_clock": self.wall_clock,
-            "best_eval_reward": self.best_eval_reward,
-            "initial_eval_reward": self.initial_eval_reward,
-            "last_eval_reward": self.last_eval_reward,
-            "skipped_updates": self.skipped_updates,
-            "history": self.history,
-            "ep_return": self._ep_return.clone(),
-            "recent_returns": list(self._recent_returns),
+            **self._counters_state(),
+            "episodes": self.episodes.state_dict(),
             "rng": self._rng_state(),
         }
 
@@ -740,11 +691,8 @@ class PPOTrainer:
             if not hasattr(self.collector, "_carrier"):
                 raise RuntimeError("this torchrl Collector keeps no '_carrier'; cannot resume the running episodes.")
             self.collector._carrier = state["carrier"].to(self.device)
-        for k in ("epoch", "env_steps", "wall_clock", "best_eval_reward", "initial_eval_reward",
-                  "last_eval_reward", "skipped_updates", "history"):
-            setattr(self, k, state[k])
-        self._ep_return = state["ep_return"].to(self.device)
-        self._recent_returns = list(state["recent_returns"])
+        self._load_counters(state)
+        self.episodes.load_state_dict(state["episodes"])
         self._set_rng_state(state["rng"])
 
     def save(self, path: str | os.PathLike | None = None) -> Path:
@@ -756,81 +704,9 @@ class PPOTrainer:
             self.best_eval_reward = reward
             save_checkpoint({**self._policy_state(), "eval_reward": reward}, self.best_policy_path)
 
-    # ------------------------------------------------------------------ the loop
-    def _log(self, metrics: dict[str, float]) -> None:
-        if self.logger is None:
-            return
-        for k, v in metrics.items():
-            if isinstance(v, (int, float)) and math.isfinite(v):
-                self.logger.log_scalar(k, v, step=self.env_steps)
+    # ------------------------------------------------------------------ the loop (TrainingLoop)
+    def _can_save_on_interrupt(self) -> bool:
+        return not self._mid_epoch  # a half-done epoch would not resume exactly: keep the last checkpoint
 
-    def train(self) -> dict[str, Any]:
-        """Run (or resume) the configured epochs; return and write ``out_dir/summary.json``."""
-        cfg = self.config
-        if cfg.resume and self.checkpoint_path.is_file():
-            self.load_state_dict(load_checkpoint(self.checkpoint_path, map_location=self.device))
-        if self.initial_eval_reward is None:
-            self.initial_eval_reward = self.last_eval_reward = self.evaluate()
-            self._save_best(self.initial_eval_reward)
-        bar = None
-        if cfg.progress_bar:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=cfg.epochs, initial=self.epoch, desc=f"{cfg.env} ppo", dynamic_ncols=True)
-        try:
-            while self.epoch < cfg.epochs:
-                metrics = self.train_epoch()
-                out_of_time = cfg.time_limit_s is not None and self.wall_clock >= cfg.time_limit_s
-                last = self.epoch == cfg.epochs or out_of_time
-                if last or (cfg.eval_interval and self.epoch % cfg.eval_interval == 0):
-                    self.last_eval_reward = metrics["eval_reward"] = self.evaluate()
-                    self._save_best(self.last_eval_reward)
-                if self.epoch % cfg.log_interval == 0 or last:
-                    self._log({**metrics, "env_steps": self.env_steps, "wall_clock_s": self.wall_clock})
-                    self.history.append({"epoch": self.epoch, "env_steps": self.env_steps,
-                                         "wall_clock_s": self.wall_clock,
-                                         **{k: v for k, v in metrics.items() if k in (
-                                             "train_episode_reward", "eval_reward", "loss_objective",
-                                             "loss_critic", "kl", "lr")}})
-                if self.epoch % cfg.checkpoint_interval == 0 or last:
-                    self.save()
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(reward=f"{metrics.get('train_episode_reward', math.nan):.1f}",
-                                    eval=f"{self.last_eval_reward:.1f}", sps=f"{metrics['env_steps_per_s']:.0f}")
-                if out_of_time:
-                    break
-        except KeyboardInterrupt:
-            if not self._mid_epoch:  # a half-done epoch would not resume exactly: keep the last checkpoint
-                self.save()
-            raise
-        finally:
-            if bar is not None:
-                bar.close()
-        return self.write_summary()
-
-    def write_summary(self) -> dict[str, Any]:
-        """``out_dir/summary.json``: rewards, env steps, wall clock and the config (SHAC's fields)."""
-        summary = {
-            "env": self.config.env,
-            "algorithm": "ppo",
-            "optimizer": "adam",
-            "seed": self.config.seed,
-            "epochs": self.epoch,
-            "target_epochs": self.config.epochs,
-            "env_steps": self.env_steps,
-            "wall_clock_s": self.wall_clock,
-            "time_per_epoch_s": self.wall_clock / max(self.epoch, 1),
-            "initial_eval_reward": self.initial_eval_reward,
-            "final_eval_reward": self.last_eval_reward,
-            "best_eval_reward": self.best_eval_reward,
-            "train_episode_reward": (sum(self._recent_returns) / len(self._recent_returns)
-                                     if self._recent_returns else None),
-            "skipped_updates": self.skipped_updates,
-            "nonfinite_resets": getattr(self.env, "num_nonfinite_resets", 0),
-            "device": str(self.device),
-            "config": self.config.to_dict(),
-        }
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-        return summary
+    def _summary_extra(self) -> dict[str, Any]:
+        return {"optimizer": "adam"}

@@ -22,7 +22,6 @@ fit (loggers, ``SoftUpdate``, loss modules, ``state_dict`` checkpoints).
 
 from __future__ import annotations
 
-import json
 import math
 import time
 import warnings
@@ -40,9 +39,10 @@ from torchrl_shac.envs import make_env
 from torchrl_shac.modules import make_shac_actor, make_shac_critic
 from torchrl_shac.objectives import SHACLoss
 from torchrl_shac.optim import ASAM, SAM, LookSAM
-from torchrl_shac.trainers.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_shac.trainers.checkpoint import save_checkpoint
 from torchrl_shac.trainers.config import SHACConfig
 from torchrl_shac.trainers.distributed import DistributedContext
+from torchrl_shac.trainers.loop import EpisodeTracker, TrainingLoop, make_logger
 from torchrl_shac.trainers.running_stats import RunningMeanStd
 
 __all__ = ["SHACTrainer", "evaluate_policy"]
@@ -84,7 +84,7 @@ def evaluate_policy(env: EnvBase, policy, *, max_steps: int | None = None) -> to
     return ret
 
 
-class SHACTrainer:
+class SHACTrainer(TrainingLoop):
     """Trains a SHAC (``optimizer="adam"``) or SHAC-ASAM (``"asam"``, ``"sam"``, ``"looksam"``) policy.
 
     Args:
@@ -104,6 +104,9 @@ class SHACTrainer:
         >>> summary["epochs"], summary["env_steps"]
         (2, 32)
     """
+
+    algorithm = "shac"
+    history_keys = ("train_episode_reward", "eval_reward", "loss_actor", "loss_value")
 
     def __init__(self, config: SHACConfig, *, env: EnvBase | None = None, eval_env: EnvBase | None = None) -> None:
         config.validate()
@@ -143,19 +146,12 @@ class SHACTrainer:
         torch.manual_seed(cfg.seed + 7919 * rank)
         self.actor_opt = self._make_actor_optimizer()
         self.critic_opt = torch.optim.Adam(self.critic_params, lr=cfg.critic_lr, betas=cfg.betas)
-        self.logger = self._make_logger() if self.dist.is_main else None
-
-        self.epoch = 0
-        self.env_steps = 0
-        self.wall_clock = 0.0
-        self.best_eval_reward = -math.inf
-        self.initial_eval_reward: float | None = None
-        self.last_eval_reward: float | None = None
-        self.skipped_updates = 0
-        self.history: list[dict[str, float]] = []
+        name = f"{cfg.env}_{cfg.optimizer}_s{cfg.seed}"
+        self.logger = make_logger(cfg.logger, name, self.out_dir, wandb_project=cfg.wandb_project) \
+            if self.dist.is_main else None
+        self._init_counters()
         self._carried: TensorDictBase | None = None
-        self._ep_return = torch.zeros(cfg.num_envs, device=self.device)
-        self._recent_returns: list[float] = []
+        self.episodes = EpisodeTracker(cfg.num_envs, self.device)
 
     # ------------------------------------------------------------------ construction helpers
     def _make_obs_norm(self, obs_dim: int) -> ObservationNorm:
@@ -178,26 +174,6 @@ class SHACTrainer:
             return ASAM(self.actor_params, torch.optim.Adam, rho=cfg.rho, eta=cfg.eta, **kw)
         return LookSAM(self.actor_params, torch.optim.Adam, rho=cfg.rho, adaptive=True, eta=cfg.eta,
                        k=cfg.looksam_k, alpha=cfg.looksam_alpha, **kw)
-
-    def _make_logger(self):
-        cfg = self.config
-        if cfg.logger == "none":
-            return None
-        name = f"{cfg.env}_{cfg.optimizer}_s{cfg.seed}"
-        if cfg.logger == "csv":
-            from torchrl.record.loggers.csv import CSVLogger
-
-            return CSVLogger(exp_name=name, log_dir=str(self.out_dir / "logs"))
-        if cfg.logger == "tensorboard":
-            from torchrl.record.loggers.tensorboard import TensorboardLogger
-
-            return TensorboardLogger(exp_name=name, log_dir=str(self.out_dir / "logs"))
-        import os
-
-        from torchrl.record.loggers.wandb import WandbLogger
-
-        offline = os.environ.get("WANDB_MODE", "offline") == "offline"
-        return WandbLogger(exp_name=name, offline=offline, save_dir=str(self.out_dir), project=cfg.wandb_project)
 
     # ------------------------------------------------------------------ state helpers
     def _sync_obs_norm(self) -> None:
@@ -313,16 +289,6 @@ class SHACTrainer:
             last = total / cfg.critic_minibatches
         return last
 
-    def _track_episodes(self, rollout: TensorDictBase) -> None:
-        reward = rollout["next", "reward"].detach().squeeze(-1)
-        done = rollout["next", "done"].squeeze(-1)
-        for t in range(reward.shape[1]):
-            self._ep_return += reward[:, t]
-            if done[:, t].any():
-                self._recent_returns.extend(self._ep_return[done[:, t]].tolist())
-                self._ep_return = torch.where(done[:, t], torch.zeros_like(self._ep_return), self._ep_return)
-        self._recent_returns = self._recent_returns[-100:]
-
     def _carry(self, rollout: TensorDictBase) -> None:
         nxt = step_mdp(rollout[..., -1]).detach()
         done = nxt.get("done")
@@ -348,7 +314,7 @@ class SHACTrainer:
         if cfg.obs_norm:
             self.obs_rms.merge(*self.dist.global_moments(data["observation"]))
             self._sync_obs_norm()
-        self._track_episodes(data)
+        self.episodes.update(data["next", "reward"].squeeze(-1), data["next", "done"].squeeze(-1))
         self._carry(rollout)
         self.epoch += 1
         steps = cfg.num_envs * cfg.horizon * self.dist.world_size
@@ -363,8 +329,8 @@ class SHACTrainer:
             epoch_time_s=dt,
             env_steps_per_s=steps / dt,
         )
-        if self._recent_returns:
-            metrics["train_episode_reward"] = sum(self._recent_returns) / len(self._recent_returns)
+        if self.episodes.mean is not None:
+            metrics["train_episode_reward"] = self.episodes.mean
         return metrics
 
     # ------------------------------------------------------------------ evaluation
@@ -377,11 +343,6 @@ class SHACTrainer:
         return float(evaluate_policy(self.eval_env, self.actor).mean())
 
     # ------------------------------------------------------------------ checkpoints
-    @property
-    def checkpoint_path(self) -> Path:
-        """``out_dir/checkpoints/last.pt``."""
-        return self.out_dir / "checkpoints" / "last.pt"
-
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue the run exactly (on the same device)."""
         return {
@@ -392,14 +353,7 @@ class SHACTrainer:
             "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critic_opt.state_dict(),
             "obs_rms": self.obs_rms.state_dict(),
-            "epoch": self.epoch,
-            "env_steps": self.env_steps,
-            "wall_clock": self.wall_clock,
-            "best_eval_reward": self.best_eval_reward,
-            "initial_eval_reward": self.initial_eval_reward,
-            "last_eval_reward": self.last_eval_reward,
-            "skipped_updates": self.skipped_updates,
-            "history": self.history,
+            **self._counters_state(),
             # every rank's own part (collected on rank 0 when distributed)
             "ranks": self.dist.gather_to_main(self._rank_state()),
         }
@@ -407,8 +361,7 @@ class SHACTrainer:
     def _rank_state(self) -> dict[str, Any]:
         return {
             "carried": None if self._carried is None else self._carried.detach().clone().cpu(),
-            "ep_return": self._ep_return.clone().cpu(),
-            "recent_returns": list(self._recent_returns),
+            "episodes": self.episodes.state_dict(),
             "rng": {k: v.cpu() for k, v in self._rng_state().items()},
         }
 
@@ -420,9 +373,7 @@ class SHACTrainer:
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.obs_rms.load_state_dict(state["obs_rms"])
         self._sync_obs_norm()
-        for k in ("epoch", "env_steps", "wall_clock", "best_eval_reward", "initial_eval_reward",
-                  "last_eval_reward", "skipped_updates", "history"):
-            setattr(self, k, state[k])
+        self._load_counters(state)
         ranks = state["ranks"]
         if len(ranks) != self.dist.world_size:
             raise ValueError(
@@ -431,8 +382,7 @@ class SHACTrainer:
             )
         mine = ranks[self.dist.rank]
         self._carried = None if mine["carried"] is None else mine["carried"].to(self.device)
-        self._ep_return = mine["ep_return"].to(self.device)
-        self._recent_returns = list(mine["recent_returns"])
+        self.episodes.load_state_dict(mine["episodes"])
         self._set_rng_state(mine["rng"])
 
     def save(self, path: str | Path | None = None) -> Path:
@@ -452,95 +402,12 @@ class SHACTrainer:
                 {"algorithm": "shac", "actor": self.actor.state_dict(), "obs_rms": self.obs_rms.state_dict(),
                  "eval_reward": reward,
                  "epoch": self.epoch, "config": self.config.to_dict()},
-                self.out_dir / "checkpoints" / "best_policy.pt",
+                self.best_policy_path,
             )
 
-    # ------------------------------------------------------------------ the loop
-    def _log(self, metrics: dict[str, float]) -> None:
-        if self.logger is None:
-            return
-        for k, v in metrics.items():
-            if isinstance(v, (int, float)) and math.isfinite(v):
-                self.logger.log_scalar(k, v, step=self.env_steps)
+    # ------------------------------------------------------------------ the loop (TrainingLoop)
+    def _progress_desc(self) -> str:
+        return f"{self.config.env} {self.config.optimizer}"
 
-    def train(self) -> dict[str, Any]:
-        """Run (or resume) the configured epochs; return and write ``out_dir/summary.json``."""
-        cfg = self.config
-        if cfg.resume and self.checkpoint_path.is_file():
-            self.load_state_dict(load_checkpoint(self.checkpoint_path, map_location=self.device))
-        if self.initial_eval_reward is None:
-            self.initial_eval_reward = self.last_eval_reward = self.evaluate()
-            self._save_best(self.initial_eval_reward)
-        bar = None
-        if cfg.progress_bar and self.dist.is_main:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=cfg.epochs, initial=self.epoch, desc=f"{cfg.env} {cfg.optimizer}", dynamic_ncols=True)
-        try:
-            while self.epoch < cfg.epochs:
-                metrics = self.train_epoch()
-                out_of_time = self._out_of_time()
-                last = self.epoch == cfg.epochs or out_of_time
-                if last or (cfg.eval_interval and self.epoch % cfg.eval_interval == 0):
-                    self.last_eval_reward = metrics["eval_reward"] = self.evaluate()
-                    self._save_best(self.last_eval_reward)
-                if self.epoch % cfg.log_interval == 0 or last:
-                    self._log({**metrics, "env_steps": self.env_steps, "wall_clock_s": self.wall_clock})
-                    self.history.append({"epoch": self.epoch, "env_steps": self.env_steps,
-                                         "wall_clock_s": self.wall_clock,
-                                         **{k: v for k, v in metrics.items() if k in (
-                                             "train_episode_reward", "eval_reward", "loss_actor", "loss_value")}})
-                if self.epoch % cfg.checkpoint_interval == 0 or last:
-                    self.save()
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(reward=f"{metrics.get('train_episode_reward', metrics['reward_mean']):.1f}",
-                                    eval=f"{self.last_eval_reward:.1f}", sps=f"{metrics['env_steps_per_s']:.0f}")
-                if out_of_time:
-                    break
-            self.dist.barrier()
-        except KeyboardInterrupt:
-            if not self.dist.enabled:  # a collective save could hang if only this rank stopped
-                self.save()
-            raise
-        finally:
-            if bar is not None:
-                bar.close()
-        return self.write_summary()
-
-    def _out_of_time(self) -> bool:
-        """Whether ``time_limit_s`` has passed (decided on rank 0 and shared, so all ranks stop together)."""
-        limit = self.config.time_limit_s
-        if limit is None:
-            return False
-        flag = torch.tensor([float(self.wall_clock >= limit)], device=self.device)
-        if self.dist.enabled:
-            torch.distributed.broadcast(flag, src=0)
-        return bool(flag.item())
-
-    def write_summary(self) -> dict[str, Any]:
-        """``out_dir/summary.json``: rewards, env steps, wall clock and the config."""
-        summary = {
-            "env": self.config.env,
-            "optimizer": self.config.optimizer,
-            "seed": self.config.seed,
-            "epochs": self.epoch,
-            "target_epochs": self.config.epochs,
-            "env_steps": self.env_steps,
-            "wall_clock_s": self.wall_clock,
-            "time_per_epoch_s": self.wall_clock / max(self.epoch, 1),
-            "initial_eval_reward": self.initial_eval_reward,
-            "final_eval_reward": self.last_eval_reward,
-            "best_eval_reward": self.best_eval_reward,
-            "train_episode_reward": (sum(self._recent_returns) / len(self._recent_returns)
-                                     if self._recent_returns else None),
-            "skipped_updates": self.skipped_updates,
-            "nonfinite_resets": getattr(_base_env(self.env), "num_nonfinite_resets", 0),
-            "device": str(self.device),
-            "world_size": self.dist.world_size,
-            "config": self.config.to_dict(),
-        }
-        if self.dist.is_main:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-        return summary
+    def _summary_extra(self) -> dict[str, Any]:
+        return {"optimizer": self.config.optimizer}
