@@ -14,57 +14,13 @@ import math
 
 import pytest
 import torch
+from fd_helpers import directional_check, grad_norm_open_loop, make_test_env, return_noise, rollout_return
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_shac.envs import list_envs, make_env
+from torchrl_shac.envs import list_envs
 
 ENVS = ["hopper", "cheetah"]
-EPS32 = float(torch.finfo(torch.float32).eps)
 ROOT = 3  # planar root dofs: x, z, pitch
-
-
-def _env(name: str, num_envs: int = 2, **kw):
-    kw.setdefault("seed", 1)
-    return make_env(name, num_envs=num_envs, device="cpu", **kw)
-
-
-def _rollout_return(env, td0, actions, state=None, params=None):
-    """Summed reward of an open-loop rollout (no resets) from ``td0``; ``actions`` is ``[T, n, a]``."""
-    x = td0.clone(False).exclude("next")
-    for k, v in (state or {}).items():
-        x["state", k] = v
-    for k, v in (params or {}).items():
-        x["params", k] = v
-    total = 0.0
-    for t in range(actions.shape[0]):
-        x["action"] = actions[t]
-        out = env.step(x)
-        total = total + out["next", "reward"].sum()
-        x = out["next"].exclude("reward", "done", "terminated", "truncated")
-    return total
-
-
-def _return_noise(fn, x0, u, delta=1e-6):
-    t = torch.arange(-2, 3, dtype=torch.float64) * delta
-    with torch.no_grad():
-        v = torch.tensor([float(fn(x0 + float(s) * u)) for s in t], dtype=torch.float64)
-    a = torch.stack([torch.ones_like(t), t], -1)
-    coef = torch.linalg.lstsq(a, v.unsqueeze(-1)).solution
-    return float((v - (a @ coef).squeeze(-1)).abs().max())
-
-
-def _directional_check(label, fn, x0, grad, u, hs, ret, rtol, noise=0.0):
-    ad = float((grad * u).sum())
-    report = []
-    ok = False
-    with torch.no_grad():
-        for h in hs:
-            fd = (float(fn(x0 + h * u)) - float(fn(x0 - h * u))) / (2 * h)
-            atol = (3 * noise + 8 * EPS32 * max(1.0, abs(ret))) / h
-            report.append(f"h={h:g}: fd={fd:.5g} (tol {rtol * abs(fd) + atol:.2g})")
-            ok |= abs(ad - fd) <= rtol * abs(fd) + atol
-    print(f"{label:16s} autograd {ad: .5g} | " + "; ".join(report))  # shown with pytest -s
-    assert ok, f"{label}: autograd {ad:.5g} vs " + "; ".join(report)
 
 
 def _fd_suite(env, td0, T, amp, rtol, gen, *, contact_params: bool):
@@ -74,7 +30,7 @@ def _fd_suite(env, td0, T, amp, rtol, gen, *, contact_params: bool):
     acts = acts0.clone().requires_grad_(True)
     state = {k: v.clone().requires_grad_(True) for k, v in state0.items()}
     params = {k: v.clone().requires_grad_(True) for k, v in params0.items()}
-    ret = _rollout_return(env, td0, acts, state, params)
+    ret = rollout_return(env, td0, acts, state, params)
     ret.backward()
     R = float(ret.detach())
     assert math.isfinite(R) and env.num_nonfinite_grads == 0
@@ -85,10 +41,10 @@ def _fd_suite(env, td0, T, amp, rtol, gen, *, contact_params: bool):
             u = u * mask
         return u / u.norm()
 
-    fa = lambda a: _rollout_return(env, td0, a, state0, params0)  # noqa: E731
-    noise = _return_noise(fa, acts0, unit(acts0.shape))
+    fa = lambda a: rollout_return(env, td0, a, state0, params0)  # noqa: E731
+    noise = return_noise(fa, acts0, unit(acts0.shape))
     for i in range(2):
-        _directional_check(
+        directional_check(
             f"action dir {i}", fa, acts0, acts.grad, unit(acts0.shape), (1e-2, 3e-3, 1e-3), R, rtol, noise
         )
     q0 = state0["joint_q"]
@@ -96,22 +52,22 @@ def _fd_suite(env, td0, T, amp, rtol, gen, *, contact_params: bool):
     root[:, :ROOT] = 1.0
     joints = torch.zeros_like(q0)
     joints[:, ROOT:] = 1.0
-    fq = lambda q: _rollout_return(env, td0, acts0, {**state0, "joint_q": q}, params0)  # noqa: E731
-    _directional_check(
+    fq = lambda q: rollout_return(env, td0, acts0, {**state0, "joint_q": q}, params0)  # noqa: E731
+    directional_check(
         "root x/z/pitch", fq, q0, state["joint_q"].grad, unit(q0.shape, root), (1e-3, 3e-4, 1e-4), R, rtol, noise
     )
-    _directional_check(
+    directional_check(
         "joint angles", fq, q0, state["joint_q"].grad, unit(q0.shape, joints), (1e-3, 3e-4, 1e-4), R, rtol, noise
     )
     qd0 = state0["joint_qd"]
-    _directional_check("velocities", lambda v: _rollout_return(env, td0, acts0, {**state0, "joint_qd": v}, params0),
+    directional_check("velocities", lambda v: rollout_return(env, td0, acts0, {**state0, "joint_qd": v}, params0),
                        qd0, state["joint_qd"].grad, unit(qd0.shape), (1e-2, 3e-3, 1e-3), R, rtol, noise)  # fmt: skip
     names = ["action_strength"] + (["contact_ke", "contact_kd", "contact_kf", "contact_mu"] if contact_params else [])
     for k in names:
         h = 0.01 * env.nominal_params[k]
-        fp = lambda p, k=k: _rollout_return(env, td0, acts0, state0, {**params0, k: p})  # noqa: E731
+        fp = lambda p, k=k: rollout_return(env, td0, acts0, state0, {**params0, k: p})  # noqa: E731
         ones = torch.ones_like(params0[k])
-        _directional_check(k, fp, params0[k], params[k].grad, ones, (h, h / 3, h / 10), R, rtol, noise)
+        directional_check(k, fp, params0[k], params[k].grad, ones, (h, h / 3, h / 10), R, rtol, noise)
 
 
 def _settle(env, steps):
@@ -129,7 +85,7 @@ def _settle(env, steps):
 @pytest.mark.parametrize("name", ENVS)
 def test_registered_and_specs(name):
     assert name in list_envs()
-    env = _env(name)
+    env = make_test_env(name)
     check_env_specs(env)
     td = env.reset()
     assert td["observation"].shape == (2, env.observation_dim)
@@ -148,7 +104,7 @@ def test_registered_and_specs(name):
     ],
 )  # fmt: skip
 def test_diffrl_constants(name, dims, nominal):
-    env = _env(name, stochastic_init=False)
+    env = make_test_env(name, stochastic_init=False)
     assert (env.observation_dim, env.action_dim, env.substeps) == dims
     assert env.frame_dt == pytest.approx(1 / 60) and env.episode_length == 1000
     assert env.nominal_params == pytest.approx(nominal)
@@ -170,7 +126,7 @@ def test_diffrl_constants(name, dims, nominal):
 
 @pytest.mark.parametrize("name", ENVS)
 def test_start_observation_layout(name):
-    env = _env(name, stochastic_init=False)
+    env = make_test_env(name, stochastic_init=False)
     td = env.reset()
     obs, q = td["observation"][0], td["state", "joint_q"][0]
     assert torch.equal(obs[: env.n_coords - 1], q[1:])
@@ -179,12 +135,12 @@ def test_start_observation_layout(name):
 
 
 def test_stochastic_init_ranges():
-    env = _env("hopper", num_envs=64)
+    env = make_test_env("hopper", num_envs=64)
     td = env.reset()
     q, qd = td["state", "joint_q"], td["state", "joint_qd"]
     assert q.abs().max() <= 0.05 + 1e-6 and q.abs().max() > 0.04
     assert qd.abs().max() <= 0.05 + 1e-6
-    env = _env("cheetah", num_envs=64)
+    env = make_test_env("cheetah", num_envs=64)
     td = env.reset()
     q, qd = td["state", "joint_q"], td["state", "joint_qd"]
     assert (q - env._start_q).abs().max() <= 0.1 + 1e-6
@@ -193,7 +149,7 @@ def test_stochastic_init_ranges():
 
 @pytest.mark.parametrize("name", ENVS)
 def test_reward_and_termination(name):
-    env = _env(name, stochastic_init=False)
+    env = make_test_env(name, stochastic_init=False)
     td = env.reset()
     a = torch.full((2, env.action_dim), 0.5)
     td["action"] = a
@@ -216,7 +172,7 @@ def test_reward_and_termination(name):
 
 @pytest.mark.parametrize("name", ENVS)
 def test_contact_supports_weight(name):
-    env = _env(name, stochastic_init=False)
+    env = make_test_env(name, stochastic_init=False)
     td = _settle(env, 60)
     f = env.contact_forces(td["state"], td["params"])
     weight = sum(env.sim.template.body_mass) * 9.81
@@ -228,7 +184,7 @@ def test_contact_supports_weight(name):
 
 @pytest.mark.parametrize("name", ENVS)
 def test_gradients_match_finite_differences_in_air(name):
-    env = _env(name)
+    env = make_test_env(name)
     td0 = env.reset()
     q = td0["state", "joint_q"].clone()
     q[:, 1] += 2.0
@@ -238,38 +194,24 @@ def test_gradients_match_finite_differences_in_air(name):
 
 @pytest.mark.parametrize("name", ENVS)
 def test_gradients_match_finite_differences_in_contact(name):
-    env = _env(name)
+    env = make_test_env(name)
     td0 = _settle(env, 30)
     assert (env.contact_forces(td0["state"], td0["params"])[..., 2].sum(-1) > 0).all()
     _fd_suite(env, td0, 4, amp=0.1, rtol=5e-2, gen=torch.Generator().manual_seed(0), contact_params=True)
 
 
-def _grad_norm_open_loop(env, td0, actions):
-    """|d(sum of rewards)/d actions| over a rollout with TorchRL's auto-resets."""
-    a = actions.clone().requires_grad_(True)
-    td = td0.clone(False)
-    total = 0.0
-    for t in range(a.shape[0]):
-        td["action"] = a[t]
-        td, td_next = env.step_and_maybe_reset(td)
-        total = total + td["next", "reward"].sum()
-        td = td_next
-    total.backward()
-    return float(a.grad.norm())
-
-
 @pytest.mark.parametrize("name", ENVS)
 def test_32_step_gradient_is_finite_and_close_to_8_step(name):
     n = 2
-    env = _env(name, num_envs=n)
+    env = make_test_env(name, num_envs=n)
     td0 = env.reset()
     with torch.no_grad():
         for _ in range(10):
             td0["action"] = torch.zeros(n, env.action_dim)
             td0 = env.step_and_maybe_reset(td0)[1]
     actions = torch.rand(32, n, env.action_dim, generator=torch.Generator().manual_seed(3)) * 2 - 1
-    g8 = _grad_norm_open_loop(env, td0, actions[:8])
-    g32 = _grad_norm_open_loop(env, td0, actions)
+    g8 = grad_norm_open_loop(env, td0, actions[:8])
+    g32 = grad_norm_open_loop(env, td0, actions)
     print(f"{name}: |g8| = {g8:.4g}, |g32| = {g32:.4g}")
     assert math.isfinite(g32) and g8 > 0
     assert 1e-3 < g32 / g8 < 1e3, (g8, g32)
@@ -281,7 +223,7 @@ def test_32_step_gradient_is_finite_and_close_to_8_step(name):
 
 @pytest.mark.parametrize("name", ENVS)
 def test_random_actions_stay_finite(name):
-    env = _env(name, num_envs=4)
+    env = make_test_env(name, num_envs=4)
     gen = torch.Generator().manual_seed(0)
     td = env.reset()
     worst = 0.0
