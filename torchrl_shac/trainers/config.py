@@ -8,11 +8,66 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-__all__ = ["SHACConfig", "ENV_DEFAULTS", "config_from_args"]
+__all__ = ["RunConfig", "SHACConfig", "ENV_DEFAULTS", "config_from_args"]
 
 
 @dataclass
-class SHACConfig:
+class RunConfig:
+    """The fields every training run has (seeding, device, evaluation, checkpoints, logging); the
+    algorithm configs (:class:`SHACConfig`, ``PPOConfig``) extend it."""
+
+    seed: int = 0
+    """Seed of torch, the env's generator and the evaluation env."""
+    device: str = "cpu"
+    """``cpu`` or ``cuda:N``."""
+    eval_interval: int = 50
+    """Run deterministic evaluation episodes every this many epochs (0 disables; the first and last
+    epochs are always evaluated)."""
+    eval_envs: int = 16
+    """Worlds (= episodes) per evaluation."""
+    checkpoint_interval: int = 50
+    """Save a resumable checkpoint every this many epochs (and at the end)."""
+    log_interval: int = 1
+    """Log scalars every this many epochs."""
+    out_dir: str = "runs"
+    """Run directory: logs, checkpoints, ``summary.json``."""
+    logger: Literal["csv", "wandb", "tensorboard", "none"] = "csv"
+    """TorchRL logger backend (wandb runs offline unless ``WANDB_MODE`` says otherwise)."""
+    wandb_project: str = "torchrl_shac"
+    """wandb project name."""
+    resume: bool = True
+    """Resume from ``out_dir/checkpoints/last.pt`` if it exists."""
+    time_limit_s: float | None = None
+    """Stop (evaluate, checkpoint, write the summary) once the training wall clock passes this many
+    seconds; rerunning the same command resumes. ``None``: no limit."""
+    progress_bar: bool = True
+    """Show a tqdm progress bar with reward and env-steps/s."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Extra keyword arguments for ``make_env`` (e.g. ``{"episode_length": 500}``)."""
+
+    def _validate_run(self) -> None:
+        """Raise ``ValueError`` naming the first bad run field."""
+        for name in ["eval_envs", "checkpoint_interval", "log_interval"]:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}.")
+        if isinstance(self.eval_interval, bool) or not isinstance(self.eval_interval, int) or self.eval_interval < 0:
+            raise ValueError(f"eval_interval must be an integer >= 0 (0 disables periodic evaluation), "
+                             f"got {self.eval_interval!r}.")
+        if self.time_limit_s is not None and not self.time_limit_s > 0:
+            raise ValueError(f"time_limit_s must be > 0 or None, got {self.time_limit_s!r}.")
+        if self.logger not in ("csv", "wandb", "tensorboard", "none"):
+            raise ValueError(f"logger must be one of ('csv', 'wandb', 'tensorboard', 'none'), got {self.logger!r}.")
+        if not isinstance(self.env_kwargs, dict):
+            raise ValueError(f"env_kwargs must be a dict, got {self.env_kwargs!r}.")
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-friendly dict of every field."""
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class SHACConfig(RunConfig):
     """Everything a SHAC or SHAC-ASAM run needs. Build one with :meth:`for_env` to get DiffRL's
     per-env defaults, then override fields."""
 
@@ -64,34 +119,8 @@ class SHACConfig:
     """LookSAM: recompute the sharpness direction every k-th update."""
     looksam_alpha: float = 0.7
     """LookSAM: weight of the reused sharpness component."""
-    seed: int = 0
-    """Seed of torch, the env's generator and the evaluation env."""
-    device: str = "cpu"
-    """``cpu`` or ``cuda:N``."""
-    eval_interval: int = 50
-    """Run deterministic evaluation episodes every this many epochs (0 disables; the first and last
-    epochs are always evaluated)."""
-    eval_envs: int = 16
-    """Worlds (= episodes) per evaluation."""
-    checkpoint_interval: int = 50
-    """Save a resumable checkpoint every this many epochs (and at the end)."""
-    log_interval: int = 1
-    """Log scalars every this many epochs."""
     out_dir: str = "runs/shac"
     """Run directory: logs, checkpoints, ``summary.json``."""
-    logger: Literal["csv", "wandb", "tensorboard", "none"] = "csv"
-    """TorchRL logger backend (wandb runs offline unless ``WANDB_MODE`` says otherwise)."""
-    wandb_project: str = "torchrl_shac"
-    """wandb project name."""
-    resume: bool = True
-    """Resume from ``out_dir/checkpoints/last.pt`` if it exists."""
-    time_limit_s: float | None = None
-    """Stop (evaluate, checkpoint, write the summary) once the training wall clock passes this many
-    seconds; rerunning the same command resumes. ``None``: no limit."""
-    progress_bar: bool = True
-    """Show a tqdm progress bar with reward and env-steps/s."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Extra keyword arguments for ``make_env`` (e.g. ``{"episode_length": 500}``)."""
 
     @classmethod
     def for_env(cls, env: str, **overrides: Any) -> SHACConfig:
@@ -108,14 +137,12 @@ class SHACConfig:
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad field and what it accepts."""
-        positive_ints = ["num_envs", "horizon", "epochs", "critic_iterations", "critic_minibatches", "eval_envs",
-                         "looksam_k", "log_interval", "checkpoint_interval"]
+        self._validate_run()
+        positive_ints = ["num_envs", "horizon", "epochs", "critic_iterations", "critic_minibatches", "looksam_k"]
         for name in positive_ints:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}.")
-        if self.eval_interval < 0:
-            raise ValueError(f"eval_interval must be >= 0 (0 disables periodic evaluation), got {self.eval_interval}.")
         for name in ["actor_lr", "critic_lr", "min_lr"]:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -127,12 +154,9 @@ class SHACConfig:
                 raise ValueError(f"{name} must be in [{lo}, {hi}], got {v!r}.")
         if self.rho < 0 or self.eta < 0:
             raise ValueError(f"rho and eta must be >= 0, got rho={self.rho}, eta={self.eta}.")
-        if self.time_limit_s is not None and not self.time_limit_s > 0:
-            raise ValueError(f"time_limit_s must be > 0 or None, got {self.time_limit_s!r}.")
         if self.grad_norm is not None and not self.grad_norm > 0:
             raise ValueError(f"grad_norm must be > 0 or None (no clipping), got {self.grad_norm!r}.")
-        choices = {"optimizer": ("adam", "sam", "asam", "looksam"), "lr_schedule": ("linear", "constant"),
-                   "logger": ("csv", "wandb", "tensorboard", "none")}
+        choices = {"optimizer": ("adam", "sam", "asam", "looksam"), "lr_schedule": ("linear", "constant")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}.")
@@ -141,10 +165,6 @@ class SHACConfig:
                 f"critic_minibatches={self.critic_minibatches} must divide num_envs * horizon = "
                 f"{self.num_envs * self.horizon}."
             )
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-friendly dict of every field."""
-        return dataclasses.asdict(self)
 
 
 #: DiffRL's ``examples/cfg/shac/<env>.yaml`` values (see shared/reference), keyed by env name.
@@ -243,10 +263,10 @@ def _field_docs(cls: type = SHACConfig) -> dict[str, str]:
     import inspect
     import textwrap
 
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body
-    docs = {}
-    for node, nxt in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
-            docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    docs: dict[str, str] = {}
+    for klass in reversed([k for k in cls.__mro__ if dataclasses.is_dataclass(k)]):  # bases first
+        body = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0].body
+        for node, nxt in zip(body, body[1:]):
+            if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+                docs[node.target.id] = " ".join(str(nxt.value.value).split())
     return docs

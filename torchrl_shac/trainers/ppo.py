@@ -48,11 +48,10 @@ Design decisions (where this differs from, or pins down, rl_games):
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -70,6 +69,7 @@ from torchrl.objectives.value import GAE
 from torchrl_shac.envs import make_env
 from torchrl_shac.modules.networks import StateIndependentNormalScale
 from torchrl_shac.trainers.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_shac.trainers.config import RunConfig
 from torchrl_shac.trainers.loop import EpisodeTracker, TrainingLoop, make_logger
 from torchrl_shac.trainers.running_stats import RunningMeanStd
 from torchrl_shac.trainers.shac import OBS_NORM_KEY, evaluate_policy
@@ -81,7 +81,7 @@ HIDDEN_KEY = "hidden"
 
 # ---------------------------------------------------------------------------------------------- config
 @dataclass
-class PPOConfig:
+class PPOConfig(RunConfig):
     """PPO baseline configuration (rl_games ``a2c_continuous`` as in DiffRL's ``cfg/ppo``).
 
     Build one with :meth:`for_env` to get the per-env defaults (:data:`PPO_ENV_DEFAULTS`), then
@@ -145,34 +145,11 @@ class PPOConfig:
     """Standardise the advantages over each batch (``normalize_advantage``)."""
     grad_norm: float | None = 1.0
     """Global grad-norm clip (``grad_norm`` with ``truncate_grads``); ``None`` disables clipping."""
-    seed: int = 0
-    """Seed of torch, the env's generator and the evaluation env."""
-    device: str = "cpu"
-    """``cpu`` or ``cuda:N``."""
     eval_interval: int = 25
     """Deterministic evaluation every this many epochs (0 disables; the first and last epochs are always
     evaluated)."""
-    eval_envs: int = 16
-    """Worlds (= episodes) per evaluation."""
-    checkpoint_interval: int = 50
-    """Save a resumable checkpoint every this many epochs (and at the end)."""
-    log_interval: int = 1
-    """Log scalars every this many epochs."""
     out_dir: str = "runs/ppo"
     """Run directory: logs, checkpoints, ``summary.json``."""
-    logger: Literal["csv", "wandb", "tensorboard", "none"] = "csv"
-    """TorchRL logger backend (wandb runs offline unless ``WANDB_MODE`` says otherwise)."""
-    wandb_project: str = "torchrl_shac"
-    """wandb project name."""
-    resume: bool = True
-    """Resume from ``out_dir/checkpoints/last.pt`` if it exists."""
-    time_limit_s: float | None = None
-    """Stop (evaluate, checkpoint, write the summary) once the training wall clock passes this many
-    seconds; rerunning the same command resumes. ``None``: no limit."""
-    progress_bar: bool = True
-    """Show a tqdm progress bar with reward and env-steps/s."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Extra keyword arguments for ``make_env`` (e.g. ``{"episode_length": 500}``)."""
 
     @classmethod
     def for_env(cls, env: str, **overrides: Any) -> PPOConfig:
@@ -197,14 +174,11 @@ class PPOConfig:
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad field and what it accepts."""
-        for name in ["num_envs", "horizon", "epochs", "mini_epochs", "num_minibatches", "eval_envs",
-                     "checkpoint_interval", "log_interval"]:
+        self._validate_run()
+        for name in ["num_envs", "horizon", "epochs", "mini_epochs", "num_minibatches"]:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}.")
-        if isinstance(self.eval_interval, bool) or not isinstance(self.eval_interval, int) or self.eval_interval < 0:
-            raise ValueError(f"eval_interval must be an integer >= 0 (0 disables periodic evaluation), "
-                             f"got {self.eval_interval!r}.")
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be a non-empty tuple of positive sizes, got {self.hidden!r}.")
         for name in ["lr", "min_lr", "max_lr", "kl_threshold", "clip_epsilon", "reward_scale"]:
@@ -223,23 +197,17 @@ class PPOConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {v!r}.")
         if not math.isfinite(self.init_log_std):
             raise ValueError(f"init_log_std must be finite, got {self.init_log_std!r}.")
-        for name in ["obs_clip", "grad_norm", "time_limit_s"]:
+        for name in ["obs_clip", "grad_norm"]:
             v = getattr(self, name)
             if v is not None and not v > 0:
                 raise ValueError(f"{name} must be > 0 or None (disabled), got {v!r}.")
-        choices = {"lr_schedule": ("adaptive", "linear", "constant"), "logger": ("csv", "wandb", "tensorboard", "none")}
+        choices = {"lr_schedule": ("adaptive", "linear", "constant")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}.")
         if self.batch_size % self.num_minibatches:
             raise ValueError(f"num_minibatches={self.num_minibatches} must divide num_envs * horizon = "
                              f"{self.batch_size}.")
-        if not isinstance(self.env_kwargs, dict):
-            raise ValueError(f"env_kwargs must be a dict, got {self.env_kwargs!r}.")
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-friendly dict of every field."""
-        return dataclasses.asdict(self)
 
 
 #: DiffRL's ``examples/cfg/ppo/<env>.yaml`` (rl_games) values, keyed by env name; Cartpole is a
