@@ -109,5 +109,26 @@ def test_robustness_study_and_cli(trained, tmp_path):
         cli_main(["--env", "cartpole_swingup", "--policy", "no_equals_sign", "--out", str(tmp_path / "x")])
 
 
+def test_reproduce_paper_quick_end_to_end(tmp_path):
+    """One command trains SHAC, SHAC-ASAM, PPO (and a rho sweep), runs the study and writes the report."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "paper"
+    cmd = [sys.executable, str(root / "examples" / "reproduce_paper.py"), "--env", "cartpole_swingup", "--quick",
+           "--seeds", "1", "--rho-sweep", "0.5", "--out", str(out)]
+    subprocess.run(cmd, check=True, cwd=root, capture_output=True, timeout=900)
+    report = (out / "report.md").read_text()
+    for section in ["Reward vs action noise", "Measured sharpness", "rho sweep", "Training time", "PPO", "SHAC-ASAM"]:
+        assert section in report, section
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["algorithms"]) == {"SHAC", "SHAC-ASAM (rho=0.75)", "PPO"}
+    # a second call finds every run finished and retrains nothing
+    done = subprocess.run(cmd, check=True, cwd=root, capture_output=True, text=True, timeout=900)
+    assert "train_shac" not in done.stdout
+
+
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
