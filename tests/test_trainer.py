@@ -26,9 +26,9 @@ def _actor_vector(trainer: SHACTrainer) -> torch.Tensor:
     return torch.cat([p.detach().reshape(-1) for p in trainer.actor.parameters()])
 
 
-@pytest.mark.parametrize("optimizer", ["adam", "asam"])
+@pytest.mark.parametrize("optimizer", ["adam"])
 def test_cartpole_learns(tmp_path, optimizer):
-    """SHAC and SHAC-ASAM end far better than they started (test-sized budget)."""
+    """SHAC ends far better than it started (test-sized budget); SHAC-ASAM: the example-script test."""
     cfg = SHACConfig.for_env("cartpole_swingup", num_envs=32, epochs=30, eval_envs=8, logger="csv",
                              progress_bar=False, out_dir=str(tmp_path / optimizer), optimizer=optimizer, rho=0.1,
                              eval_interval=10)
@@ -122,14 +122,17 @@ def test_config_cli_and_validation(tmp_path):
         SHACConfig(num_envs=0)
 
 
-def test_example_script_writes_summary(tmp_path):
+def test_main_job_learns_cartpole(tmp_path):
+    """The main job, ``examples/train_shac_asam.py``, learns Cartpole on the CPU (test-sized budget)."""
     out = tmp_path / "ex"
-    cmd = [sys.executable, str(ROOT / "examples" / "train_shac_asam.py"), "--epochs", "2", "--num-envs", "4",
-           "--horizon", "4", "--critic-minibatches", "2", "--eval-envs", "2", "--seed", "3", "--device", "cpu",
-           "--out", str(out), "--progress-bar", "false"]
-    subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True, timeout=600)
+    cmd = [sys.executable, str(ROOT / "examples" / "train_shac_asam.py"), "--epochs", "30", "--eval-interval", "10",
+           "--eval-envs", "8", "--seed", "3", "--device", "cpu", "--out", str(out), "--progress-bar", "false"]
+    subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True, timeout=900)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["optimizer"] == "asam" and summary["epochs"] == 2 and summary["seed"] == 3
+    assert summary["optimizer"] == "asam" and summary["epochs"] == 30 and summary["seed"] == 3
+    assert summary["config"]["rho"] == 0.1 and summary["config"]["num_envs"] == 32, "the CPU defaults of the main job"
+    init, final = summary["initial_eval_reward"], summary["final_eval_reward"]
+    assert final > 0.4 * init, (init, final)
 
 
 if __name__ == "__main__":
