@@ -73,6 +73,14 @@ def test_actor_loss_with_termination_and_truncation_inside_the_window():
     assert out["loss_actor"].item() == pytest.approx(-(w0 + w1) / (2 * 4), rel=1e-6)
 
 
+def test_no_bootstrap_is_the_bptt_objective():
+    loss = _loss(c=5.0)
+    loss.bootstrap = False
+    rewards = [[1.0, 2.0, 3.0]]
+    out = loss(_rollout(rewards))
+    assert out["loss_actor"].item() == pytest.approx(-(1.0 + GAMMA * 2.0 + GAMMA**2 * 3.0) / 3, rel=1e-6)
+
+
 def test_value_targets_are_td_lambda_and_loss_value_regresses_on_them():
     loss = _loss(c=0.0)
     td = _rollout([[1.0, 1.0]])

@@ -108,6 +108,16 @@ def test_looksam_does_the_second_pass_every_k_epochs(tmp_path):
     assert len(n) == 4 + 2  # ascent passes at epochs 0 and 3
 
 
+def test_bptt_mode_trains_no_critic(tmp_path):
+    trainer = SHACTrainer(_cfg(tmp_path, critic=False, horizon=16, critic_minibatches=1))
+    before = [p.detach().clone() for p in trainer.critic_params]
+    actor_before = _actor_vector(trainer)
+    metrics = trainer.train_epoch()
+    assert "loss_value" not in metrics
+    assert all(torch.equal(a, b) for a, b in zip(before, trainer.critic_params))
+    assert not torch.equal(actor_before, _actor_vector(trainer))
+
+
 def test_config_cli_and_validation(tmp_path):
     cfg = config_from_args(["--env", "ant", "--epochs", "7", "--actor-hidden", "32,16", "--obs-norm", "false",
                             "--env-kwargs", '{"episode_length": 50}'])

@@ -43,6 +43,9 @@ class SHACLoss(LossModule):
 
     Keyword Args:
         loss_critic_type: ``"l2"`` (DiffRL), ``"l1"`` or ``"smooth_l1"``.
+        bootstrap: add the target critic's value at episode ends and the window end (SHAC). With
+            ``False`` and a window of a whole episode the actor loss is BPTT's (the analytic policy
+            gradient of the return, no critic).
         reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``, over the batch dims.
         gamma: deprecated; use ``make_value_estimator(gamma=...)``.
 
@@ -118,6 +121,7 @@ class SHACLoss(LossModule):
         critic_network: TensorDictModule,
         *,
         loss_critic_type: str = "l2",
+        bootstrap: bool = True,
         reduction: str | None = None,
         gamma: float | None = None,
     ) -> None:
@@ -134,6 +138,7 @@ class SHACLoss(LossModule):
         super().__init__()
         self._in_keys = None
         self.loss_critic_type = loss_critic_type
+        self.bootstrap = bool(bootstrap)
         self.reduction = reduction
         self.actor_network = actor_network
         self.convert_to_functional(critic_network, "critic_network", create_target_params=True)
@@ -254,6 +259,8 @@ class SHACLoss(LossModule):
         terminated = nxt.get(self.tensor_keys.terminated, done)
         # the bootstrap value of every next state: target critic, gradients through the observation
         next_value = self._critic(nxt, self.target_critic_network_params)
+        if not self.bootstrap:
+            next_value = torch.zeros_like(next_value)
         if next_value.shape != reward.shape:
             raise ValueError(
                 f"the critic's {self.tensor_keys.value!r} has shape {tuple(next_value.shape)} but the reward has "

@@ -109,6 +109,9 @@ class SHACConfig(RunConfig):
     """Normalise observations with running mean/std, frozen during each window."""
     init_log_std: float = -1.0
     """Initial state-independent log-std of the actor."""
+    critic: bool = True
+    """Learn a critic and bootstrap the window with it (SHAC). ``False`` with ``horizon`` equal to the
+    episode length is BPTT, the analytic policy gradient baseline (``examples/train_bptt.py``)."""
     optimizer: Literal["adam", "sam", "asam", "looksam"] = "adam"
     """Actor optimiser: plain Adam (SHAC), SAM, ASAM (SHAC-ASAM) or LookSAM-ASAM (cheap variant)."""
     rho: float = 0.05

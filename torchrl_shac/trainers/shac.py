@@ -134,7 +134,7 @@ class SHACTrainer(TrainingLoop):
         self.actor = make_shac_actor(obs_dim, act_dim, cfg.actor_hidden, obs_key=OBS_NORM_KEY,
                                      init_log_std=cfg.init_log_std).to(self.device)
         critic = make_shac_critic(obs_dim, cfg.critic_hidden, obs_key=OBS_NORM_KEY).to(self.device)
-        self.loss = SHACLoss(self.actor, critic).to(self.device)
+        self.loss = SHACLoss(self.actor, critic, bootstrap=cfg.critic).to(self.device)
         self.loss.make_value_estimator(ValueEstimators.TDLambda, gamma=cfg.gamma, lmbda=cfg.lmbda)
         with warnings.catch_warnings():  # TorchRL warns for eps < 0.5; DiffRL's Ant uses alpha = 0.2
             warnings.filterwarnings("ignore", message="Found an eps value")
@@ -309,8 +309,9 @@ class SHACTrainer(TrainingLoop):
         loss_td = self.loss(rollout)
         metrics = self._actor_update(start, rng, loss_td["loss_actor"])
         data = rollout.detach()
-        metrics["loss_value"] = self._fit_critic(data)
-        self.target_updater.step()
+        if cfg.critic:
+            metrics["loss_value"] = self._fit_critic(data)
+            self.target_updater.step()
         if cfg.obs_norm:
             self.obs_rms.merge(*self.dist.global_moments(data["observation"]))
             self._sync_obs_norm()
