@@ -308,5 +308,23 @@ def test_looksam_schedule() -> None:
     assert pattern == [True, False, False, True, False, False, True]
 
 
+@pytest.mark.parametrize("cls", [SAM, ASAM, LookSAM])
+def test_restore_returns_to_theta_without_a_step(cls) -> None:
+    w, b = make_params()
+    opt = cls([w, b], torch.optim.Adam, rho=0.1, lr=0.01)
+    theta = [w.detach().clone(), b.detach().clone()]
+    backward(w, b)
+    opt.first_step(zero_grad=True)
+    assert not torch.equal(w, theta[0])
+    backward(w, b)
+    opt.restore()
+    assert torch.equal(w, theta[0]) and torch.equal(b, theta[1])
+    assert not opt.base_optimizer.state, "no base step was taken"
+    if cls is LookSAM:
+        assert opt.needs_ascent(), "a dropped step is not counted"
+    with pytest.raises(RuntimeError, match="first_step"):
+        opt.restore()
+
+
 if __name__ == "__main__":
     pytest.main([__file__])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -106,6 +107,23 @@ def test_looksam_does_the_second_pass_every_k_epochs(tmp_path):
     for _ in range(4):
         trainer.train_epoch()
     assert len(n) == 4 + 2  # ascent passes at epochs 0 and 3
+
+
+def test_nonfinite_perturbed_gradient_skips_the_update(tmp_path):
+    trainer = SHACTrainer(_cfg(tmp_path, optimizer="asam", rho=0.5))
+    calls = []
+
+    def poison_second_gradient(params):  # runs right after each actor backward
+        calls.append(1)
+        if len(calls) == 2:
+            for p in params:
+                p.grad.fill_(float("nan"))
+
+    trainer.dist.average_gradients = poison_second_gradient
+    before = _actor_vector(trainer)
+    metrics = trainer.train_epoch()
+    assert trainer.skipped_updates == 1 and math.isnan(metrics["actor_grad_norm"])
+    assert torch.equal(before, _actor_vector(trainer)), "the weights are back at theta, unchanged"
 
 
 def test_bptt_mode_trains_no_critic(tmp_path):

@@ -154,15 +154,28 @@ class SAM(torch.optim.Optimizer):
         Raises:
             RuntimeError: If :meth:`first_step` was not called first.
         """
-        params = (p for g in self.param_groups for p in g["params"])
-        perturbed = [p for p in params if "old_p" in self.state.get(p, {})]
-        if not perturbed:
-            raise RuntimeError(f"{type(self).__name__}.second_step() called without a preceding first_step().")
-        for p in perturbed:
-            p.copy_(self.state[p].pop("old_p"))
+        self._restore("second_step")
         self.base_optimizer.step()
         if zero_grad:
             self.zero_grad()
+
+    @torch.no_grad()
+    def restore(self) -> None:
+        """Returns to ``theta`` without a base step, e.g. to drop a gradient at ``theta + eps``
+        that is not finite (the base optimizer's state is untouched).
+
+        Raises:
+            RuntimeError: If :meth:`first_step` was not called first.
+        """
+        self._restore("restore")
+
+    def _restore(self, caller: str) -> None:
+        params = (p for g in self.param_groups for p in g["params"])
+        perturbed = [p for p in params if "old_p" in self.state.get(p, {})]
+        if not perturbed:
+            raise RuntimeError(f"{type(self).__name__}.{caller}() called without a preceding first_step().")
+        for p in perturbed:
+            p.copy_(self.state[p].pop("old_p"))
 
     @torch.no_grad()
     def step(self, closure: Callable[[], Any] | None = None) -> Any:  # type: ignore[override]
@@ -320,6 +333,14 @@ class LookSAM(SAM):
                 self.state[p]["g_v"] = s - coef.to(p.device) * g
         super().second_step(zero_grad)
         self.num_steps += 1
+
+    @torch.no_grad()
+    def restore(self) -> None:
+        """As :meth:`SAM.restore`; the step is not counted, so the next step is an ascent step again."""
+        for g in self.param_groups:
+            for p in g["params"]:
+                self.state.get(p, {}).pop("g", None)
+        super().restore()
 
     @torch.no_grad()
     def reuse_step(self, zero_grad: bool = False) -> None:

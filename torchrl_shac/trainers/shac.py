@@ -243,8 +243,8 @@ class SHACTrainer(TrainingLoop):
             self.dist.average_gradients(self.actor_params)
             grad_norm = self._clip(self.actor_params)
             if not torch.isfinite(grad_norm):
-                opt.second_step(zero_grad=True)  # restores theta; no update is applied below
-                return self._skip_update(metrics, restored=True)
+                opt.restore()  # back to theta, no update
+                return self._skip_update(metrics)
             opt.second_step(zero_grad=False)
             metrics["loss_actor_perturbed"] = float(loss_perturbed.detach())
             metrics["perturbation_norm"] = float(opt.last_perturbation_norm)
@@ -259,7 +259,8 @@ class SHACTrainer(TrainingLoop):
         metrics["actor_grad_norm"] = float(grad_norm)
         return metrics
 
-    def _skip_update(self, metrics: dict[str, float], restored: bool = False) -> dict[str, float]:
+    def _skip_update(self, metrics: dict[str, float]) -> dict[str, float]:
+        """A non-finite actor gradient: drop it, count it, keep the weights."""
         self.actor_opt.zero_grad(set_to_none=True)
         self.skipped_updates += 1
         metrics["actor_grad_norm"] = float("nan")
