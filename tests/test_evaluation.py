@@ -107,6 +107,21 @@ def test_robustness_study_and_cli(trained, tmp_path):
     assert data["noise_levels"] == [0.0, 0.5]
     with pytest.raises(SystemExit):
         cli_main(["--env", "cartpole_swingup", "--policy", "no_equals_sign", "--out", str(tmp_path / "x")])
+    # a machine without matplotlib still writes results and a report; figures are redrawn later
+    import subprocess
+    import sys
+
+    study = tmp_path / "study"
+    (study / "cartpole_swingup_action_noise.png").unlink()
+    code = ("import sys; sys.modules['matplotlib'] = None\n"
+            "from torchrl_shac.evaluation import write_figures_and_report\n"
+            f"write_figures_and_report({str(study)!r})")
+    done = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=300)
+    assert "no figures" in done.stderr and not (study / "cartpole_swingup_action_noise.png").exists()
+    assert "Reward vs action noise" in (study / "report.md").read_text()
+    cli_main(["--replot", str(study)])
+    assert (study / "cartpole_swingup_action_noise.png").is_file()
+    assert "![noise]" in (study / "report.md").read_text()
 
 
 def test_reproduce_paper_quick_end_to_end(tmp_path):

@@ -3,10 +3,14 @@
 Command line: ``python -m torchrl_shac.evaluation --env ENV --policy LABEL=PATH[,PATH...] ... --out DIR``.
 """
 
-from torchrl_shac.evaluation.plots import plot_curves, plot_heatmaps
 from torchrl_shac.evaluation.policies import NormalizedPolicy, load_policy, load_shac_policy
 from torchrl_shac.evaluation.sharpness import policy_sharpness
-from torchrl_shac.evaluation.study import DEFAULT_CONTACT_FACTORS, DEFAULT_FRICTION, robustness_study
+from torchrl_shac.evaluation.study import (
+    DEFAULT_CONTACT_FACTORS,
+    DEFAULT_FRICTION,
+    robustness_study,
+    write_figures_and_report,
+)
 from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sweep, physics_sweep, summarize
 
 __all__ = [
@@ -20,7 +24,17 @@ __all__ = [
     "plot_curves",
     "plot_heatmaps",
     "robustness_study",
+    "write_figures_and_report",
     "DEFAULT_NOISE_LEVELS",
     "DEFAULT_FRICTION",
     "DEFAULT_CONTACT_FACTORS",
 ]
+
+
+def __getattr__(name: str):
+    # the plotting helpers import matplotlib, which a bare GPU machine may lack: load them on use
+    if name in ("plot_curves", "plot_heatmaps"):
+        from torchrl_shac.evaluation import plots
+
+        return getattr(plots, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -8,8 +8,15 @@
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
-from torchrl_shac.evaluation.study import DEFAULT_CONTACT_FACTORS, DEFAULT_FRICTION, robustness_study
+from torchrl_shac.evaluation.study import (
+    DEFAULT_CONTACT_FACTORS,
+    DEFAULT_FRICTION,
+    robustness_study,
+    write_figures_and_report,
+)
 from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS
 
 
@@ -20,10 +27,11 @@ def _floats(text: str) -> list[float]:
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(prog="python -m torchrl_shac.evaluation", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", required=True, help="registered env name")
-    p.add_argument("--policy", action="append", required=True, metavar="LABEL=PATH[,PATH...]",
+    p.add_argument("--env", help="registered env name")
+    p.add_argument("--policy", action="append", metavar="LABEL=PATH[,PATH...]",
                    help="an algorithm label and its checkpoints (one per seed); repeat for each algorithm")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--out", help="output directory")
+    p.add_argument("--replot", metavar="DIR", help="only redraw the figures and report of DIR/results.json")
     p.add_argument("--rollouts", type=int, default=100, help="episodes per point and policy (default 100)")
     p.add_argument("--noise-levels", type=_floats, default=list(DEFAULT_NOISE_LEVELS))
     p.add_argument("--friction", type=_floats, default=list(DEFAULT_FRICTION))
@@ -34,6 +42,12 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress-bar", action="store_true")
     args = p.parse_args(argv)
+    if args.replot:
+        write_figures_and_report(args.replot)
+        return json.loads((Path(args.replot) / "results.json").read_text())
+    missing = [f"--{k}" for k in ("env", "policy", "out") if not getattr(args, k)]
+    if missing:
+        p.error(f"the following arguments are required: {', '.join(missing)} (or --replot DIR)")
     policies = {}
     for spec in args.policy:
         if "=" not in spec:

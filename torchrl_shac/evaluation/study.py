@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -10,12 +11,11 @@ from typing import Any
 import torch
 
 from torchrl_shac.envs import get_env_class
-from torchrl_shac.evaluation.plots import plot_curves, plot_heatmaps
 from torchrl_shac.evaluation.policies import load_policy
 from torchrl_shac.evaluation.sharpness import policy_sharpness
 from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sweep, physics_sweep, summarize
 
-__all__ = ["robustness_study", "DEFAULT_CONTACT_FACTORS", "DEFAULT_FRICTION"]
+__all__ = ["robustness_study", "write_figures_and_report", "DEFAULT_CONTACT_FACTORS", "DEFAULT_FRICTION"]
 
 #: ke and kd are swept as these multiples of the env's nominal values.
 DEFAULT_CONTACT_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -104,8 +104,7 @@ def robustness_study(
                                                                                   for a, ps in policies.items()},
                                "noise_levels": list(noise_levels), "friction": list(friction or []) if has_contact
                                else [], "ke": ke, "kd": kd, "algorithms": {}}
-    figures = {}
-    noise_curves, friction_curves, heat = {}, {}, {}
+    noise_curves, friction_curves = {}, {}
     for algo, r in raw.items():
         entry: dict[str, Any] = {}
         s = summarize(r["noise"])
@@ -117,28 +116,52 @@ def robustness_study(
             entry["friction"] = {k: v.tolist() for k, v in s.items()}
         if r["contact"]:
             s = summarize(r["contact"])
-            heat[algo] = s["mean"]
             entry["contact"] = {k: v.tolist() for k, v in s.items()}
         if r["sharpness"]:
             keys = ["base_loss", "random_mean_increase", "random_worst_increase", "adversarial_increase"]
             entry["sharpness"] = {k: sum(d[k] for d in r["sharpness"]) / len(r["sharpness"]) for k in keys}
             entry["sharpness"]["per_policy"] = r["sharpness"]
         results["algorithms"][algo] = entry
-    figures["noise"] = plot_curves(noise_curves, noise_levels, xlabel="noise strength $\\lambda$",
-                                   title=f"{env_name}: action noise", path=out / f"{env_name}_action_noise.png")
-    if friction_curves:
-        figures["friction"] = plot_curves(friction_curves, friction, xlabel="Coulomb friction $\\mu$",
-                                          title=f"{env_name}: friction", path=out / f"{env_name}_friction.png")
-    if heat:
-        figures["contact"] = plot_heatmaps(heat, ke, kd, title=f"{env_name}: contact stiffness and damping",
-                                           path=out / f"{env_name}_contact_heatmaps.png")
-    results["figures"] = {k: str(v) for k, v in figures.items()}
     (out / "results.json").write_text(json.dumps(results, indent=2))
     _write_csv(out / f"{env_name}_action_noise.csv", "noise_strength", noise_levels, noise_curves)
     if friction_curves:
         _write_csv(out / f"{env_name}_friction.csv", "contact_mu", friction, friction_curves)
-    (out / "report.md").write_text(_report(results, figures))
+    write_figures_and_report(out)
     return results
+
+
+def write_figures_and_report(out_dir: str | Path) -> dict[str, Path]:
+    """Draw the figures and write ``report.md`` from ``out_dir/results.json`` alone.
+
+    So a study run where matplotlib is missing (a bare GPU machine) can be drawn later, elsewhere:
+    ``python -m torchrl_shac.evaluation --replot DIR``. Without matplotlib the report is written
+    without figures and a warning says so.
+    """
+    out = Path(out_dir)
+    results = json.loads((out / "results.json").read_text())
+    env = results["env"]
+    figures: dict[str, Path] = {}
+    try:
+        from torchrl_shac.evaluation.plots import plot_curves, plot_heatmaps
+    except ImportError as err:  # pragma: no cover - exercised on machines without matplotlib
+        warnings.warn(f"no figures ({err}); redraw them with `python -m torchrl_shac.evaluation --replot {out}`.",
+                      stacklevel=2)
+    else:
+        algos = results["algorithms"]
+        curves = {a: {k: torch.tensor(v) for k, v in e["noise"].items()} for a, e in algos.items()}
+        figures["noise"] = plot_curves(curves, results["noise_levels"], xlabel="noise strength $\\lambda$",
+                                       title=f"{env}: action noise", path=out / f"{env}_action_noise.png")
+        if all("friction" in e for e in algos.values()) and results["friction"]:
+            curves = {a: {k: torch.tensor(v) for k, v in e["friction"].items()} for a, e in algos.items()}
+            figures["friction"] = plot_curves(curves, results["friction"], xlabel="Coulomb friction $\\mu$",
+                                              title=f"{env}: friction", path=out / f"{env}_friction.png")
+        if all("contact" in e for e in algos.values()) and results["ke"]:
+            heat = {a: torch.tensor(e["contact"]["mean"]) for a, e in algos.items()}
+            figures["contact"] = plot_heatmaps(heat, results["ke"], results["kd"],
+                                               title=f"{env}: contact stiffness and damping",
+                                               path=out / f"{env}_contact_heatmaps.png")
+    (out / "report.md").write_text(_report(results, figures))
+    return figures
 
 
 def _write_csv(path: Path, xname: str, xs: Sequence[float], curves: Mapping[str, Mapping[str, torch.Tensor]]) -> None:
@@ -155,14 +178,20 @@ def _report(results: dict[str, Any], figures: Mapping[str, Path]) -> str:
     lines = [f"# Robustness study: {env}", "",
              f"{results['rollouts']} rollouts per point and policy; policies per algorithm: "
              + ", ".join(f"{a} ({len(p)})" for a, p in results["policies"].items()) + ".", ""]
-    lines += ["## Reward vs action noise", "", f"![noise]({Path(figures['noise']).name})", "",
+    lines += ["## Reward vs action noise", ""]
+    if "noise" in figures:
+        lines += [f"![noise]({Path(figures['noise']).name})", ""]
+    lines += [
               "| algorithm | " + " | ".join(f"λ={x:g}" for x in results["noise_levels"]) + " |",
               "|---|" + "---:|" * len(results["noise_levels"])]
     for algo, e in results["algorithms"].items():
         lines.append(f"| {algo} | " + " | ".join(f"{m:.1f} ± {s:.1f}" for m, s in zip(e["noise"]["mean"],
                                                                                    e["noise"]["std"])) + " |")
-    if "friction" in figures:
-        lines += ["", "## Reward vs friction", "", f"![friction]({Path(figures['friction']).name})", "",
+    if results["friction"] and all("friction" in e for e in results["algorithms"].values()):
+        lines += ["", "## Reward vs friction", ""]
+        if "friction" in figures:
+            lines += [f"![friction]({Path(figures['friction']).name})", ""]
+        lines += [
                   "| algorithm | " + " | ".join(f"μ={x:g}" for x in results["friction"]) + " |",
                   "|---|" + "---:|" * len(results["friction"])]
         for algo, e in results["algorithms"].items():

@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# The GPU measurements the open issues owe, in calls that each fit one `device` run (<= 10 min).
+#
+# Stage the wheels first (see ../shared/tools/stage-device-wheels.sh: three calls carrying
+# .device-wheels/p1..p3), then on the warm machine:
+#   bash benchmarks/gpu_suite.sh throughput   # issue 3: env-steps/s, all envs, 64..4096 worlds
+#   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM
+#   bash benchmarks/gpu_suite.sh train ant 480   # issue 4/6: 3 seeds x {SHAC, SHAC-ASAM, PPO}, time-limited
+#   bash benchmarks/gpu_suite.sh study ant    # issue 6: sweeps + report on the trained policies
+# Results go to $OUT (what the device tool brings back); runs/ is git-ignored, so it survives
+# between calls while the machine is warm and `train` resumes where it stopped.
+set -uo pipefail
+export PYTHONPATH=/tmp/site:$PWD OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
+OUT=${OUT:-/tmp/gpu_out}; mkdir -p "$OUT" runs
+what=${1:?usage: gpu_suite.sh throughput|epochs|train ENV SECONDS|study ENV}
+case "$what" in
+  throughput)
+    for e in ant humanoid cartpole_swingup hopper cheetah; do
+      timeout 150 python benchmarks/env_throughput.py --envs "$e" --num-envs 64 256 1024 4096 --repeats 2 \
+        --device cuda:0 --out "$OUT/tp_$e.json" 2>&1 | grep -v -i warn | tail -6
+    done ;;
+  epochs)
+    timeout 500 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 4 \
+      --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -10 ;;
+  train)
+    env=${2:-ant}; secs=${3:-420}
+    for s in 0 1 2; do
+      python examples/train_shac.py --env "$env" --seed $s --device cuda:0 --out runs/${env}_shac_s$s \
+        --time-limit-s "$secs" --progress-bar false > runs/${env}_shac_s$s.log 2>&1 &
+      python examples/train_shac_asam.py --env "$env" --rho 0.75 --seed $s --device cuda:0 \
+        --out runs/${env}_asam_s$s --time-limit-s "$secs" --progress-bar false > runs/${env}_asam_s$s.log 2>&1 &
+      python examples/train_ppo.py --env "$env" --seed $s --device cuda:0 --out runs/${env}_ppo_s$s \
+        --time-limit-s "$secs" --progress-bar false > runs/${env}_ppo_s$s.log 2>&1 &
+    done
+    wait
+    tar czf "$OUT/${env}_runs.tar.gz" --exclude='*.pt' runs/${env}_* ;;
+  study)
+    env=${2:-ant}
+    p() { ls runs/${env}_$1_s*/checkpoints/best_policy.pt | paste -sd, -; }
+    timeout 560 python -m torchrl_shac.evaluation --env "$env" --out "$OUT/study_$env" --rollouts 50 \
+      --device cuda:0 --no-progress-bar --policy "SHAC=$(p shac)" --policy "SHAC-ASAM=$(p asam)" \
+      --policy "PPO=$(p ppo)" 2>&1 | grep -v -i warn | tail -5
+    tar czf "$OUT/study_$env.tar.gz" -C "$OUT" "study_$env" ;;
+  *) echo "unknown step $what" >&2; exit 2 ;;
+esac
