@@ -17,6 +17,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.envs.transforms import Transform
 
+from torchrl_shac.transforms._seeding import OwnGenerator
+
 __all__ = ["NoisyActionTransform"]
 
 
@@ -58,7 +60,7 @@ def _as_bound(name: str, value: float | torch.Tensor) -> torch.Tensor:
     return t.detach().clone()
 
 
-class NoisyActionTransform(Transform):
+class NoisyActionTransform(OwnGenerator, Transform):
     """Mixes uniform noise into the action that reaches the env (``a' = (1-lam) clip(a) + lam n``).
 
     On the inverse (env-facing) path, every action in ``in_keys_inv`` is replaced by::
@@ -181,20 +183,13 @@ class NoisyActionTransform(Transform):
             ) from err
         if not ok:
             raise ValueError(f"low must be < high elementwise, got low={low!r}, high={high!r}.")
-        if generator is not None and not isinstance(generator, torch.Generator):
-            raise TypeError(f"generator must be a torch.Generator or None, got {type(generator).__name__}.")
         super().__init__(in_keys=[], out_keys=[], in_keys_inv=in_keys_inv, out_keys_inv=out_keys_inv)
         self.register_buffer("low", low_t)
         self.register_buffer("high", high_t)
         self._noise_strength = lam
         self.executed_action_key = executed_action_key
-        self._user_generator = generator is not None
-        self._generator = generator
         self._bounds_warned = False
-        if generator is not None and seed is None:
-            self._seed = None  # a user generator is used in the state it comes in
-        else:
-            self.set_seed(seed)
+        self._init_generator(generator, seed)
 
     # ------------------------------------------------------------------ public API
     @property
@@ -210,41 +205,7 @@ class NoisyActionTransform(Transform):
     def noise_strength(self, value: float | torch.Tensor) -> None:
         self._noise_strength = _validate_noise_strength(value)
 
-    @property
-    def seed(self) -> int | None:
-        """The seed the generator was last (re)started with (``None``: a user generator, never re-seeded)."""
-        return self._seed
-
-    @property
-    def generator(self) -> torch.Generator | None:
-        """The generator the noise is drawn from (``None`` until the first noisy action, if owned)."""
-        return self._generator
-
-    def set_seed(self, seed: int | None = None) -> int:
-        """Restart the noise stream from ``seed`` (``None``: draw one from torch's default RNG).
-
-        Returns:
-            the seed used.
-        """
-        if seed is None:
-            seed = int(torch.randint(0, 2**62, (1,)).item())
-        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-            raise TypeError(f"seed must be an int or None, got {seed!r}.")
-        self._seed = int(seed)
-        if self._generator is not None:
-            self._generator.manual_seed(self._seed)
-        return self._seed
-
     # ------------------------------------------------------------------ internals
-    def _get_generator(self, device: torch.device) -> torch.Generator:
-        gen = self._generator
-        if gen is None or (not self._user_generator and gen.device != device):
-            # Our own generator follows the env's device; a device change restarts it from the seed.
-            gen = torch.Generator(device=device)
-            gen.manual_seed(self._seed)
-            self._generator = gen
-        return gen
-
     def _bounds_for(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         low, high = self.low, self.high
         if low.device != action.device or low.dtype != action.dtype:

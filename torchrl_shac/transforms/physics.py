@@ -16,6 +16,8 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
+from torchrl_shac.transforms._seeding import OwnGenerator
+
 __all__ = ["PhysicsVariation"]
 
 
@@ -34,7 +36,7 @@ def _check_name(arg: str, name: object) -> str:
     return name
 
 
-class PhysicsVariation(Transform):
+class PhysicsVariation(OwnGenerator, Transform):
     """Sets the per-world physics parameters ``("params", name)`` at every reset.
 
     Three modes, which can be combined on disjoint parameter names:
@@ -190,15 +192,8 @@ class PhysicsVariation(Transform):
             self.ranges[name] = (lo, hi)
         self.log_uniform: frozenset[str] = frozenset(log_names)
 
-        if generator is not None and not isinstance(generator, torch.Generator):
-            raise TypeError(f"generator must be a torch.Generator or None, got {type(generator).__name__}.")
-        self._user_generator = generator is not None
-        self._generator = generator
         self._grid_cache: dict[tuple[torch.device, torch.dtype], dict[str, torch.Tensor]] = {}
-        if generator is not None and seed is None:
-            self._seed = None  # a user generator is used in the state it comes in
-        else:
-            self.set_seed(seed)
+        self._init_generator(generator, seed)
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -290,26 +285,6 @@ class PhysicsVariation(Transform):
             )
         return values.reshape(g, r, *values.shape[1:])
 
-    @property
-    def seed(self) -> int | None:
-        """The seed the random mode's generator was last (re)started with (``None``: a user generator as given)."""
-        return self._seed
-
-    def set_seed(self, seed: int | None = None) -> int:
-        """Restart the random mode's stream from ``seed`` (``None``: drawn from torch's default RNG).
-
-        Returns:
-            the seed used.
-        """
-        if seed is None:
-            seed = int(torch.randint(0, 2**62, (1,)).item())
-        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-            raise TypeError(f"seed must be an int or None, got {seed!r}.")
-        self._seed = int(seed)
-        if self._generator is not None:
-            self._generator.manual_seed(self._seed)
-        return self._seed
-
     # ------------------------------------------------------------------ validation
     def _check_world_count(self, n: int) -> None:
         if self.grid_axes and n != self.num_grid_points * self._repeats:
@@ -344,14 +319,6 @@ class PhysicsVariation(Transform):
         return observation_spec
 
     # ------------------------------------------------------------------ values
-    def _get_generator(self, device: torch.device) -> torch.Generator:
-        gen = self._generator
-        if gen is None or (not self._user_generator and gen.device != device):
-            gen = torch.Generator(device=device)
-            gen.manual_seed(self._seed)
-            self._generator = gen
-        return gen
-
     def _grid_values(self, device: torch.device, dtype: torch.dtype) -> dict[str, torch.Tensor]:
         key = (device, dtype)
         if key not in self._grid_cache:

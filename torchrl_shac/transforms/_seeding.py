@@ -1,0 +1,60 @@
+"""The seedable generator that the package's random transforms own (TorchRL does not seed transforms)."""
+
+from __future__ import annotations
+
+import numbers
+
+import torch
+
+__all__ = ["OwnGenerator"]
+
+
+class OwnGenerator:
+    """Mixin: a transform's own ``torch.Generator``, seeded from ``seed`` or given by the user.
+
+    Our own generator follows the env's device (a device change restarts it from the seed); a user
+    generator is used as given, and re-seeded only by :meth:`set_seed`.
+    """
+
+    def _init_generator(self, generator: torch.Generator | None, seed: int | None) -> None:
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None, got {type(generator).__name__}.")
+        self._user_generator = generator is not None
+        self._generator = generator
+        if generator is not None and seed is None:
+            self._seed = None  # a user generator is used in the state it comes in
+        else:
+            self.set_seed(seed)
+
+    @property
+    def seed(self) -> int | None:
+        """The seed the generator was last (re)started with (``None``: a user generator, never re-seeded)."""
+        return self._seed
+
+    @property
+    def generator(self) -> torch.Generator | None:
+        """The generator draws come from (``None`` until the first draw, if owned)."""
+        return self._generator
+
+    def set_seed(self, seed: int | None = None) -> int:
+        """Restart the stream from ``seed`` (``None``: draw one from torch's default RNG).
+
+        Returns:
+            the seed used.
+        """
+        if seed is None:
+            seed = int(torch.randint(0, 2**62, (1,)).item())
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+            raise TypeError(f"seed must be an int or None, got {seed!r}.")
+        self._seed = int(seed)
+        if self._generator is not None:
+            self._generator.manual_seed(self._seed)
+        return self._seed
+
+    def _get_generator(self, device: torch.device) -> torch.Generator:
+        gen = self._generator
+        if gen is None or (not self._user_generator and gen.device != device):
+            gen = torch.Generator(device=device)
+            gen.manual_seed(self._seed)
+            self._generator = gen
+        return gen
