@@ -72,12 +72,12 @@ class WarpStepFunction(torch.autograd.Function):
         for g in grads:
             if g is not None:
                 bad |= ~_world_finite(g)
-        if bad.any():
-            env._count_nonfinite_grad(int(bad.sum()))
-            keep = ~bad
-            grads = [
-                None if g is None else torch.where(keep.view(-1, *([1] * (g.dim() - 1))), g, torch.zeros_like(g))
-                for g in grads
-            ]
+        # unconditional masking: no host sync in the backward pass
+        env._count_nonfinite_grad(bad.sum())
+        keep = ~bad
+        grads = [
+            None if g is None else torch.where(keep.view(-1, *([1] * (g.dim() - 1))), g, torch.zeros_like(g))
+            for g in grads
+        ]
         ctx.env = None
         return (None, *grads)

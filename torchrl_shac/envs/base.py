@@ -127,8 +127,9 @@ class WarpEnv(EnvBase):
         self.early_termination = bool(early_termination)
         self.stochastic_init = bool(stochastic_init)
         self.wp_device = wp.device_from_torch(dev)
-        self.num_nonfinite_resets = 0
-        self.num_nonfinite_grads = 0
+        # counters live on the device (no sync per step); read them through the properties
+        self._nonfinite_resets = torch.zeros((), dtype=torch.int64, device=dev)
+        self._nonfinite_grads = torch.zeros((), dtype=torch.int64, device=dev)
         self._state_dims = dict(self._state_layout())
         self._aux_dims = dict(self._aux_layout())
         self._nominal_params = {k: float(v) for k, v in self._param_defaults().items()}
@@ -344,8 +345,18 @@ class WarpEnv(EnvBase):
             ok &= torch.isfinite(t.reshape(t.shape[0], -1)).all(-1)
         return ok
 
-    def _count_nonfinite_grad(self, n: int) -> None:
-        self.num_nonfinite_grads += n
+    def _count_nonfinite_grad(self, n: torch.Tensor) -> None:
+        self._nonfinite_grads += n
+
+    @property
+    def num_nonfinite_resets(self) -> int:
+        """Worlds reset because their state, observation or reward became non-finite."""
+        return int(self._nonfinite_resets)
+
+    @property
+    def num_nonfinite_grads(self) -> int:
+        """World-steps whose backward adjoints were non-finite (their gradients were zeroed)."""
+        return int(self._nonfinite_grads)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
@@ -367,10 +378,10 @@ class WarpEnv(EnvBase):
         ok = self._finite_worlds(outs)
         next_state = dict(zip(self._state_dims, outs[:n_state]))
         aux = dict(zip(self._aux_dims, outs[n_state:]))
-        if not bool(ok.all()):
-            keep = ok.unsqueeze(-1)
-            next_state = {k: torch.where(keep, v, s.detach()) for (k, v), s in zip(next_state.items(), states)}
-            aux = {k: torch.where(keep, v, torch.zeros_like(v)) for k, v in aux.items()}
+        # no host sync on the hot path: the masks are applied unconditionally (cheap, elementwise)
+        keep = ok.unsqueeze(-1)
+        next_state = {k: torch.where(keep, v, s.detach()) for (k, v), s in zip(next_state.items(), states)}
+        aux = {k: torch.where(keep, v, torch.zeros_like(v)) for k, v in aux.items()}
         param_map = dict(zip(self._nominal_params, params))
         self._last_params = param_map
         full = {**next_state, **aux}
@@ -378,11 +389,9 @@ class WarpEnv(EnvBase):
         reward = self._compute_reward(obs, full, action, param_map)
         ok = ok & torch.isfinite(obs).all(-1) & torch.isfinite(reward)
         bad = ~ok
-        n_bad = int(bad.sum())
-        if n_bad:
-            self.num_nonfinite_resets += n_bad
-            obs = torch.where(bad.unsqueeze(-1), torch.zeros_like(obs), obs)
-            reward = torch.where(bad, torch.zeros_like(reward), reward)
+        self._nonfinite_resets += bad.sum()
+        obs = torch.where(bad.unsqueeze(-1), torch.zeros_like(obs), obs)
+        reward = torch.where(bad, torch.zeros_like(reward), reward)
         if self.early_termination:
             terminated = self._compute_terminated(obs, full)
         else:
