@@ -88,9 +88,8 @@ class WarpEnv(EnvBase):
         stochastic_init: sample perturbed initial states; ``False`` gives the nominal start pose.
         seed: seed of the env's ``torch.Generator``; ``None`` draws one from torch's default RNG.
 
-    Attributes:
-        num_nonfinite_resets: worlds reset because their forward state became non-finite.
-        num_nonfinite_grads: world-steps whose backward adjoints were non-finite and zeroed.
+    The counters :attr:`num_nonfinite_resets` and :attr:`num_nonfinite_grads` report the non-finite
+    safety at work.
     """
 
     #: Per-env constants that subclasses set.
