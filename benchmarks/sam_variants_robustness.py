@@ -16,6 +16,15 @@ Every sweep uses the same evaluation seed for every policy (the same initial sta
 noise draws), and ``--rollouts`` episodes per point. The training time per epoch of each run is read
 from its ``summary.json`` (``time_per_epoch_s``: the training epochs only, no evaluation).
 
+``--alphas A1 A2 ...`` replaces the single LookSAM-ASAM run per seed by one per LookSAM mixing factor
+``looksam_alpha`` (labels ``LookSAM-ASAM alpha=A``, run folders ``looksam-asam_a{A}_s{seed}``; a
+section-4 folder ``looksam-asam_s{seed}`` is reused for the alpha whose ``summary.json`` config it
+matches), e.g. the alpha study of docs/results.md section 4.1::
+
+    python benchmarks/sam_variants_robustness.py --seeds 0 1 2 --epochs 150 --num-envs 32 --rho 0.2 \
+        --looksam-k 5 --alphas 0 0.3 0.7 --json docs/data/cpu_cartpole_looksam_alpha.json \
+        --figure docs/figures/cartpole_looksam_alpha_noise.png
+
 Resumable: a run whose ``summary.json`` reports the requested epochs is not trained again (an
 interrupted run resumes from ``checkpoints/last.pt``), and a policy whose ``eval.json`` matches the
 requested evaluation settings is not evaluated again. Runs live under ``--out`` (default
@@ -49,22 +58,33 @@ ENV = "cartpole_swingup"
 ALGORITHMS = ("SHAC", "SHAC-ASAM", "LookSAM-ASAM")
 
 
-def algo_overrides(label: str, rho: float, k: int) -> dict:
-    if label == "SHAC":
-        return dict(optimizer="adam")
-    if label == "SHAC-ASAM":
-        return dict(optimizer="asam", rho=rho)
-    if label == "LookSAM-ASAM":
-        return dict(optimizer="looksam", rho=rho, looksam_k=k)
-    raise ValueError(label)
+def algorithm_specs(args) -> dict:
+    """label -> (config overrides, run-folder stem); one LookSAM entry per ``--alphas`` value if given."""
+    specs = {"SHAC": (dict(optimizer="adam"), "shac"),
+             "SHAC-ASAM": (dict(optimizer="asam", rho=args.rho), "shac-asam")}
+    if not args.alphas:
+        specs["LookSAM-ASAM"] = (dict(optimizer="looksam", rho=args.rho, looksam_k=args.looksam_k), "looksam-asam")
+    for a in args.alphas or []:
+        specs[f"LookSAM-ASAM alpha={a:g}"] = (dict(optimizer="looksam", rho=args.rho, looksam_k=args.looksam_k,
+                                                   looksam_alpha=a), f"looksam-asam_a{a:g}")
+    return specs
 
 
-def run_dir(out: Path, label: str, seed: int) -> Path:
-    return out / f"{label.lower()}_s{seed}"
+def run_dir(args, label: str, seed: int) -> Path:
+    out = Path(args.out)
+    overrides, stem = args.specs[label]
+    d = out / f"{stem}_s{seed}"
+    legacy = out / f"looksam-asam_s{seed}"  # a section-4 LookSAM run: reuse it if its config matches
+    if "looksam_alpha" in overrides and not d.exists() and (legacy / "summary.json").is_file():
+        cfg = json.loads((legacy / "summary.json").read_text()).get("config", {})
+        if all(cfg.get(k) == v for k, v in overrides.items()) and cfg.get("epochs") == args.epochs \
+                and cfg.get("num_envs") == args.num_envs:
+            return legacy
+    return d
 
 
 def train_one(args, label: str, seed: int) -> dict:
-    d = run_dir(Path(args.out), label, seed)
+    d = run_dir(args, label, seed)
     summary_path = d / "summary.json"
     if summary_path.is_file():
         summary = json.loads(summary_path.read_text())
@@ -74,7 +94,7 @@ def train_one(args, label: str, seed: int) -> dict:
     cfg = SHACConfig.for_env(ENV, num_envs=args.num_envs, epochs=args.epochs, seed=seed, out_dir=str(d),
                              eval_interval=args.eval_interval, checkpoint_interval=args.eval_interval,
                              logger="csv", progress_bar=False, resume=True,
-                             **algo_overrides(label, args.rho, args.looksam_k))
+                             **args.specs[label][0])
     t0 = time.perf_counter()
     summary = SHACTrainer(cfg).train()
     print(f"[train] {label} s{seed}: {summary['epochs']} epochs, {summary['time_per_epoch_s']:.3f} s/epoch, "
@@ -84,7 +104,7 @@ def train_one(args, label: str, seed: int) -> dict:
 
 
 def evaluate_one(args, label: str, seed: int) -> dict:
-    d = run_dir(Path(args.out), label, seed)
+    d = run_dir(args, label, seed)
     settings = dict(noise_levels=list(args.noise_levels), pole_mass=list(args.pole_mass), rollouts=args.rollouts,
                     sharpness_rho=args.sharpness_rho, eval_seed=args.eval_seed)
     cache = d / "eval.json"
@@ -117,7 +137,7 @@ def _mean_std(xs: list[float]) -> dict:
 def aggregate(args, summaries: dict, evals: dict) -> dict:
     algos = {}
     shac_tpe = {s: summaries["SHAC"][s]["time_per_epoch_s"] for s in args.seeds}
-    for label in ALGORITHMS:
+    for label in args.specs:
         noise = [torch.tensor(evals[label][s]["noise_returns"]) for s in args.seeds]
         mass = [torch.tensor(evals[label][s]["pole_mass_returns"]) for s in args.seeds]
         ns, ms = summarize(noise), summarize(mass)
@@ -153,6 +173,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--num-envs", type=int, default=32)
     p.add_argument("--rho", type=float, default=0.2)
     p.add_argument("--looksam-k", type=int, default=5)
+    p.add_argument("--alphas", type=float, nargs="+", default=None,
+                   help="one LookSAM-ASAM run per seed and looksam_alpha value (default: one, the library's alpha)")
     p.add_argument("--eval-interval", type=int, default=25,
                    help="deterministic evaluation (best-checkpoint selection) every this many epochs")
     p.add_argument("--rollouts", type=int, default=50)
@@ -166,6 +188,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--figure", default="docs/figures/cartpole_sam_variants_noise.png")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    args.specs = algorithm_specs(args)
+    ALGORITHMS = tuple(args.specs)  # noqa: N806
     t_start = time.perf_counter()
 
     summaries: dict = {a: {} for a in ALGORITHMS}
@@ -179,20 +203,22 @@ def main(argv: list[str] | None = None) -> dict:
 
     algos = aggregate(args, summaries, evals)
     result = {
-        "what": "SHAC vs SHAC-ASAM vs LookSAM-ASAM on cartpole_swingup: action-noise and pole-mass sweeps of the "
-                "best checkpoints, sharpness, training time per epoch",
+        "what": "SHAC vs SHAC-ASAM vs LookSAM-ASAM" + (f" (looksam_alpha in {args.alphas})" if args.alphas else "")
+                + " on cartpole_swingup: action-noise and pole-mass sweeps of the best checkpoints, sharpness, "
+                "training time per epoch",
         "date": dt.date.today().isoformat(),
         "device": f"CPU (2-core, shared), {platform.machine()}, torch {torch.__version__}, "
                   f"{args.threads} torch thread(s)",
         "command": "python benchmarks/sam_variants_robustness.py " + " ".join(argv if argv is not None else
                                                                            __import__("sys").argv[1:]),
         "settings": {"env": ENV, "seeds": args.seeds, "epochs": args.epochs, "num_envs": args.num_envs,
-                     "horizon": 32, "rho": args.rho, "looksam_k": args.looksam_k,
+                     "horizon": 32, "rho": args.rho, "looksam_k": args.looksam_k, "looksam_alphas": args.alphas,
                      "eval_interval": args.eval_interval, "rollouts": args.rollouts,
                      "noise_levels": args.noise_levels, "pole_mass": args.pole_mass, "pole_mass_nominal": 10.0,
                      "sharpness_rho": args.sharpness_rho, "sharpness_adaptive": True, "eval_seed": args.eval_seed,
                      "episode_length": 240},
         "algorithms": algos,
+        "run_dirs": {a: {str(s): str(run_dir(args, a, s)) for s in args.seeds} for a in ALGORITHMS},
         "training_wall_clock_s_total": sum(summaries[a][s]["wall_clock_s"] for a in ALGORITHMS for s in args.seeds),
         # of the invocation that wrote this file: small when every run and evaluation was cached
         "script_wall_clock_s": time.perf_counter() - t_start,
