@@ -121,7 +121,8 @@ class SHACConfig(RunConfig):
     looksam_k: int = 5
     """LookSAM: recompute the sharpness direction every k-th update."""
     looksam_alpha: float = 0.7
-    """LookSAM: weight of the reused sharpness component."""
+    """LookSAM: weight of the reused sharpness component (the LookSAM paper's 0.7; on Cartpole 0 to 0.3
+    learned much better, see docs/results.md section 4.1)."""
     out_dir: str = "runs/shac"
     """Run directory: logs, checkpoints, ``summary.json``."""
 
