@@ -238,17 +238,7 @@ class WarpEnv(EnvBase):
                 raise KeyError(
                     f"{type(self).__name__} has no physics parameter {name!r}; choose from {self.param_keys}."
                 )
-            t = torch.as_tensor(value, dtype=torch.float32, device=self.device)
-            try:
-                t = t.expand(self.num_envs).clone()
-            except RuntimeError as err:
-                raise ValueError(
-                    f"{name}: expected a float or a tensor broadcastable to [{self.num_envs}], got shape "
-                    f"{tuple(t.shape)}."
-                ) from err
-            if not torch.isfinite(t).all():
-                raise ValueError(f"{name}: physics parameters must be finite.")
-            self._default_params[name] = t
+            self._default_params[name] = per_world_param(value, self.num_envs, self.device, name=name)
 
     def reset_physics_params(self) -> None:
         """Restore the nominal physics parameters for later resets."""
@@ -478,6 +468,26 @@ class WarpEnv(EnvBase):
             f"{type(self).__name__}(num_envs={self.num_envs}, device={self.device}, "
             f"requires_grad={self.requires_grad}, episode_length={self.episode_length})"
         )
+
+
+def per_world_param(
+    value: float | torch.Tensor, num_envs: int, device: torch.device | str, *, name: str
+) -> torch.Tensor:
+    """A physics parameter as a finite float32 tensor ``[num_envs]`` (a float applies to every world).
+
+    Raises:
+        ValueError: naming ``name``, for a shape that does not broadcast or a non-finite value.
+    """
+    t = torch.as_tensor(value, dtype=torch.float32, device=device)
+    try:
+        t = t.expand(num_envs).clone()
+    except RuntimeError as err:
+        raise ValueError(
+            f"{name}: expected a float or a tensor broadcastable to [{num_envs}], got shape {tuple(t.shape)}."
+        ) from err
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{name}: physics parameters must be finite.")
+    return t
 
 
 def wrap_angle(theta: torch.Tensor) -> torch.Tensor:

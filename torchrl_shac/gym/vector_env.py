@@ -381,6 +381,8 @@ class WarpVectorEnv(VectorEnv):
     def _params_option(self, params: Mapping[str, Any] | None, mask: torch.Tensor | None) -> dict[str, torch.Tensor]:
         if not params:
             return {}
+        from torchrl_shac.envs.base import per_world_param  # Warp is imported only when params are given
+
         if not isinstance(params, Mapping):
             raise TypeError(f"options['params'] must be a mapping name -> value, got {type(params).__name__}.")
         spec = self.env.observation_spec
@@ -389,16 +391,7 @@ class WarpVectorEnv(VectorEnv):
         for name, value in params.items():
             if name not in known:
                 raise ValueError(f"options['params']: unknown physics parameter {name!r}; the env has {known}.")
-            v = torch.as_tensor(value, dtype=torch.float32, device=self.device)
-            try:
-                v = v.expand(self.num_envs).clone()
-            except RuntimeError as err:
-                raise ValueError(
-                    f"options['params'][{name!r}] must be a float or {self.num_envs} values, "
-                    f"got shape {tuple(v.shape)}."
-                ) from err
-            if not bool(torch.isfinite(v).all()):
-                raise ValueError(f"options['params'][{name!r}] must be finite.")
+            v = per_world_param(value, self.num_envs, self.device, name=f"options['params'][{name!r}]")
             if mask is not None and self._td is not None:
                 v = torch.where(mask, v, self._td.get(("params", name)))
             out[name] = v
