@@ -11,6 +11,9 @@ actions that require grad:
   the autograd bridge) without TorchRL's step machinery, observation or reward, i.e. the physics
   alone; ``wrapper overhead`` compares the two fwd+bwd numbers.
 
+Locomotion envs are measured with every solver in ``--solvers`` they support (``fused``: one
+generated kernel per control step; ``newton``: Newton's Featherstone kernels).
+
 Prints a Markdown table and writes JSON (``--out``) with the device name and the date.
 """
 
@@ -25,7 +28,7 @@ import time
 import torch
 from torchrl.envs.utils import step_mdp
 
-from torchrl_shac.envs import make_env
+from torchrl_shac.envs import get_env_class, make_env
 from torchrl_shac.envs._bridge import WarpStepFunction
 
 
@@ -94,15 +97,22 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--horizon", type=int, default=32)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--solvers", nargs="+", default=["fused", "newton"],
+                   help="solvers to measure for the locomotion envs (where supported)")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
     device = torch.device(args.device)
     rows = []
+    cases = []
     for name in args.envs:
-        for n in args.num_envs:
+        supported = getattr(get_env_class(name), "solvers", None)
+        for solver in [s for s in args.solvers if s in supported] if supported else [None]:
+            cases += [(name, solver, n) for n in args.num_envs]
+    for name, solver, n in cases:
+            kwargs = {} if solver is None else {"solver": solver}
             env = make_env(name, num_envs=n, device=device, seed=0, early_termination=False,
-                           episode_length=10**6)
-            row = {"env": name, "num_envs": n, "horizon": args.horizon}
+                           episode_length=10**6, **kwargs)
+            row = {"env": name, "solver": solver or "-", "num_envs": n, "horizon": args.horizon}
             row["torchrl_fwd"] = measure(torchrl_window, env, args.horizon, False, args.repeats)
             row["torchrl_fwd_bwd"] = measure(torchrl_window, env, args.horizon, True, args.repeats)
             row["raw_fwd"] = measure(raw_window, env, args.horizon, False, args.repeats)
@@ -110,17 +120,28 @@ def main(argv: list[str] | None = None) -> list[dict]:
             row["wrapper_overhead"] = row["raw_fwd_bwd"] / row["torchrl_fwd_bwd"] - 1.0
             rows.append(row)
             print(json.dumps(row), flush=True)
-    meta = {"device": device_name(device), "date": dt.date.today().isoformat(), "torch": torch.__version__}
+            if args.out:  # incremental: a call that runs out of time keeps what it measured
+                _write(args.out, device, rows)
+    meta = _meta(device)
     print(f"\nDevice: {meta['device']}, {meta['date']}, torch {meta['torch']}, window {args.horizon} steps\n")
-    print("| env | num_envs | TorchRL fwd | TorchRL fwd+bwd | raw fwd | raw fwd+bwd | wrapper overhead (fwd+bwd) |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("| env | solver | num_envs | TorchRL fwd | TorchRL fwd+bwd | raw fwd | raw fwd+bwd | wrapper overhead (fwd+bwd) |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['env']} | {r['num_envs']} | {r['torchrl_fwd']:,.0f} | {r['torchrl_fwd_bwd']:,.0f} | "
+        print(f"| {r['env']} | {r['solver']} | {r['num_envs']} | {r['torchrl_fwd']:,.0f} | {r['torchrl_fwd_bwd']:,.0f} | "
               f"{r['raw_fwd']:,.0f} | {r['raw_fwd_bwd']:,.0f} | {100 * r['wrapper_overhead']:.0f} % |")
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump({"meta": meta, "rows": rows}, f, indent=2)
     return rows
+
+
+def _meta(device: torch.device) -> dict:
+    import warp as wp
+
+    return {"device": device_name(device), "date": dt.date.today().isoformat(), "torch": torch.__version__,
+            "warp": wp.__version__}
+
+
+def _write(path: str, device: torch.device, rows: list[dict]) -> None:
+    with open(path, "w") as f:
+        json.dump({"meta": _meta(device), "rows": rows}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,10 @@ import warp as wp
 
 from torchrl_shac.envs.articulation import ArticulatedSim
 from torchrl_shac.envs.base import WarpEnv
+from torchrl_shac.envs.fused import FusedArticulatedSim
+
+#: ``solver=`` choices: the fused one-kernel-per-step ABA solver, or Newton's Featherstone kernels
+SOLVERS = ("fused", "newton")
 
 __all__ = ["LocomotionEnv", "quat_mul", "quat_rotate", "quat_from_angle_axis"]
 
@@ -63,6 +67,10 @@ class LocomotionEnv(WarpEnv):
     constants), :meth:`_compute_reward` and :meth:`_compute_terminated`.
 
     Keyword Args:
+        solver: ``"fused"`` (the default where :attr:`solvers` lists it): :class:`~torchrl_shac.envs.fused.FusedArticulatedSim`, one
+            generated Warp kernel per control step (the articulated-body algorithm, all
+            substeps fused); ``"newton"``: :class:`~torchrl_shac.envs.articulation.ArticulatedSim`,
+            Newton's Featherstone kernels (the reference the fused solver is tested against).
         implicit_contact: integrate the contact dampers, sticking friction and joint damping
             backward-Euler (default ``True``); ``False`` gives dflex's fully explicit update, whose
             gradients blow up on these robots (see :mod:`torchrl_shac.envs.articulation`).
@@ -92,8 +100,15 @@ class LocomotionEnv(WarpEnv):
     contact_mu: float = 0.75
 
     # ------------------------------------------------------------------ construction
-    def __init__(self, *, implicit_contact: bool = True, **kwargs) -> None:
+    #: the ``solver=`` values this robot supports, the first being the default
+    solvers: Sequence[str] = SOLVERS
+
+    def __init__(self, *, implicit_contact: bool = True, solver: str | None = None, **kwargs) -> None:
+        solver = self.solvers[0] if solver is None else solver
+        if solver not in self.solvers:
+            raise ValueError(f"solver={solver!r}: {type(self).__name__} supports {list(self.solvers)}")
         self.implicit_contact = bool(implicit_contact)
+        self.solver = solver
         super().__init__(**kwargs)
 
     def _configure_template(self, builder) -> None:
@@ -104,7 +119,8 @@ class LocomotionEnv(WarpEnv):
 
         template = load_mjcf_template(self.mjcf_path, density=self.density)
         self._configure_template(template)
-        self.sim = ArticulatedSim(
+        sim_cls = FusedArticulatedSim if self.solver == "fused" else ArticulatedSim
+        self.sim = sim_cls(
             template,
             num_envs=self.num_envs,
             device=self.wp_device,

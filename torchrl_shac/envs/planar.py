@@ -67,6 +67,8 @@ class PlanarLocomotionEnv(LocomotionEnv):
     ``contact_mu`` are per world (``("params", name)``) and receive gradients.
     """
 
+    #: the fused solver expects a FREE root; the planar root is a D6 (x, z, pitch) joint
+    solvers = ("newton",)
     #: start pose: root (x, z, pitch) and joint angles, in generalized coordinates
     start_root: Sequence[float] = (0.0, 0.0, 0.0)
     #: root position of the asset's torso (world frame) at ``joint_q = 0``

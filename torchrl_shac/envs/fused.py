@@ -1,0 +1,710 @@
+"""A fused, differentiable articulated-body solver: one Warp kernel per control step.
+
+:class:`FusedArticulatedSim` steps ``num_envs`` copies of one floating-base tree (built with
+Newton's MJCF importer) with **one thread per world** and **one kernel launch per control step**
+(all substeps in the kernel, forward and adjoint). Newton's generic Featherstone path launches
+about seven kernels per substep, each one thread per articulation walking its bodies through
+global memory, so at 64 worlds a control step is a long chain of latency-bound launches (871
+env-steps/s forward+backward on an H100, see ``docs/benchmarks.md``). Here the robot's
+topology, joint axes, masses, inertias and contact points are compile-time constants of a
+kernel generated for that robot, so the whole substep runs in registers:
+
+1. forward kinematics, body twists and the velocity-product accelerations (root to leaves);
+2. dflex's penalty ground contact at every contact sphere (per-world ``ke, kd, kf, mu``);
+3. the articulated-body algorithm (ABA, Featherstone 2008, ch. 7) in world-aligned coordinates
+   with the origin at the root's centre of mass, which solves ``(H + dt C) qdd = tau`` in
+   ``O(bodies)`` without forming ``H``;
+4. semi-implicit Euler, the root integrated at its centre of mass like Newton's FREE joint.
+
+The generalized coordinates are Newton's public ones (``joint_q``: root position, xyzw
+quaternion, joint angles; ``joint_qd``: root COM velocity and angular velocity in the world
+frame, joint rates), joint coordinates and axes follow Newton's ``jcalc`` (its D6 axis transport
+functions are called directly), and the forces are those of :mod:`torchrl_shac.envs.articulation`:
+the two solvers integrate the same model. Differences: the articulated inertia is refreshed at
+every substep (the Newton path forms ``H`` once per control step, dflex's mass-matrix caching),
+and with ``implicit_contact`` the stiff velocity terms (contact dampers while approaching,
+sticking friction, joint damping) enter the solve backward-Euler exactly as in the Newton path:
+a contact term ``c d d^T`` at a point becomes the rank-one spatial inertia ``dt c w w^T``
+(``w`` the unit force ``d`` at the point) of its body, so ABA solves the same linear system.
+
+Differentiation: the kernel reads substep ``s`` from ``q_buf[s]`` and writes ``q_buf[s + 1]``;
+while recording every slot is written once, so Warp's adjoint (which replays each iteration of
+the substep loop backwards) is exact. Without recording the buffer has two slots (ping-pong).
+Gradients flow to the action, the incoming state and the per-world parameters
+(``action_strength``, ``contact_ke``, ``contact_kd``, ``contact_kf``, ``contact_mu``); the
+robot's constants are baked in and receive none.
+
+The generated source is written once per robot and setting under
+``$TORCHRL_SHAC_CACHE`` (default ``~/.cache/torchrl_shac/kernels``); Warp caches its binaries
+as usual.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+from collections.abc import Sequence
+
+import newton
+import numpy as np
+import warp as wp
+
+from torchrl_shac.envs.articulation import contact_points_from_shapes
+
+__all__ = ["FusedArticulatedSim", "generate_kernel_source"]
+
+GENERATOR_VERSION = 1
+
+
+# ---------------------------------------------------------------------------------------------
+# spatial algebra (Newton's ordering: linear on top, angular below; world-aligned axes)
+
+
+@wp.func
+def crm(a: wp.spatial_vector, b: wp.spatial_vector):
+    """Motion cross product ``a x b`` of two twists."""
+    va = wp.spatial_top(a)
+    wa = wp.spatial_bottom(a)
+    vb = wp.spatial_top(b)
+    wb = wp.spatial_bottom(b)
+    return wp.spatial_vector(wp.cross(wa, vb) + wp.cross(va, wb), wp.cross(wa, wb))
+
+
+@wp.func
+def crf(a: wp.spatial_vector, f: wp.spatial_vector):
+    """Force cross product ``a x* f`` of a twist and a wrench (force on top, moment below)."""
+    va = wp.spatial_top(a)
+    wa = wp.spatial_bottom(a)
+    fl = wp.spatial_top(f)
+    fm = wp.spatial_bottom(f)
+    return wp.spatial_vector(wp.cross(wa, fl), wp.cross(wa, fm) + wp.cross(va, fl))
+
+
+@wp.func
+def spatial_inertia_at(m: float, c: wp.vec3, I_com: wp.mat33):
+    """Spatial inertia about the origin of a body of mass ``m`` with COM ``c`` and rotational
+    inertia ``I_com`` about the COM (world axes): ``(v, w) -> (m (v + w x c), I w + c x f)``."""
+    C = wp.skew(c)
+    tr = -m * C
+    bl = m * C
+    br = I_com - m * (C @ C)
+    # fmt: off
+    return wp.spatial_matrix(
+        m, 0.0, 0.0, tr[0, 0], tr[0, 1], tr[0, 2],
+        0.0, m, 0.0, tr[1, 0], tr[1, 1], tr[1, 2],
+        0.0, 0.0, m, tr[2, 0], tr[2, 1], tr[2, 2],
+        bl[0, 0], bl[0, 1], bl[0, 2], br[0, 0], br[0, 1], br[0, 2],
+        bl[1, 0], bl[1, 1], bl[1, 2], br[1, 0], br[1, 1], br[1, 2],
+        bl[2, 0], bl[2, 1], bl[2, 2], br[2, 0], br[2, 1], br[2, 2],
+    )
+    # fmt: on
+
+
+@wp.func
+def _block(M: wp.spatial_matrix, r: int, c: int):
+    return wp.mat33(
+        M[r, c], M[r, c + 1], M[r, c + 2],
+        M[r + 1, c], M[r + 1, c + 1], M[r + 1, c + 2],
+        M[r + 2, c], M[r + 2, c + 1], M[r + 2, c + 2],
+    )  # fmt: skip
+
+
+@wp.func
+def solve6(M: wp.spatial_matrix, b: wp.spatial_vector):
+    """``M^-1 b`` for a symmetric positive definite 6x6 ``M`` (block elimination)."""
+    A = _block(M, 0, 0)
+    B = _block(M, 0, 3)
+    C = _block(M, 3, 0)
+    D = _block(M, 3, 3)
+    Ai = wp.inverse(A)
+    b1 = wp.spatial_top(b)
+    b2 = wp.spatial_bottom(b)
+    S = D - C @ Ai @ B
+    x2 = wp.inverse(S) @ (b2 - C @ (Ai @ b1))
+    x1 = Ai @ (b1 - B @ x2)
+    return wp.spatial_vector(x1, x2)
+
+
+@wp.func
+def ground_contact(
+    X: wp.transform,
+    point: wp.vec3,
+    radius: float,
+    origin: wp.vec3,
+    v: wp.spatial_vector,
+    abar: wp.spatial_vector,
+    ke: float,
+    kd: float,
+    kf: float,
+    mu: float,
+    dt_implicit: float,
+):
+    """dflex's penalty contact of one sphere with the plane ``z = 0``.
+
+    Returns ``(f, K)``: the contact wrench about the origin (plus, when ``dt_implicit > 0``,
+    ``dt K abar``, see the module docstring) and the implicit inertia term ``dt K``.
+    ``v`` is the body's twist, ``abar`` its acceleration at ``qdd = 0``.
+    """
+    p = wp.transform_point(X, point) - wp.vec3(0.0, 0.0, radius)
+    f_out = wp.spatial_vector()
+    K = wp.spatial_matrix()
+    if p[2] < 0.0:
+        r = p - origin
+        vp = wp.spatial_top(v) + wp.cross(wp.spatial_bottom(v), r)
+        fn = p[2] * ke
+        fd = wp.min(vp[2], 0.0) * kd
+        lower = mu * (fn + fd)
+        upper = -lower
+        ftx_raw = kf * vp[0]
+        fty_raw = kf * vp[1]
+        f = wp.vec3(-wp.clamp(ftx_raw, lower, upper), -wp.clamp(fty_raw, lower, upper), -(fn + fd))
+        f_out = wp.spatial_vector(f, wp.cross(r, f))
+        if dt_implicit > 0.0:
+            if vp[2] < 0.0:
+                wz = wp.spatial_vector(wp.vec3(0.0, 0.0, 1.0), wp.cross(r, wp.vec3(0.0, 0.0, 1.0)))
+                K += (dt_implicit * kd) * wp.outer(wz, wz)
+                f_out += (dt_implicit * kd * wp.dot(wz, abar)) * wz
+            if ftx_raw > lower and ftx_raw < upper:
+                wx = wp.spatial_vector(wp.vec3(1.0, 0.0, 0.0), wp.cross(r, wp.vec3(1.0, 0.0, 0.0)))
+                K += (dt_implicit * kf) * wp.outer(wx, wx)
+                f_out += (dt_implicit * kf * wp.dot(wx, abar)) * wx
+            if fty_raw > lower and fty_raw < upper:
+                wy = wp.spatial_vector(wp.vec3(0.0, 1.0, 0.0), wp.cross(r, wp.vec3(0.0, 1.0, 0.0)))
+                K += (dt_implicit * kf) * wp.outer(wy, wy)
+                f_out += (dt_implicit * kf * wp.dot(wy, abar)) * wy
+    return f_out, K
+
+
+@wp.func
+def joint_passive_force(
+    q: float,
+    qd: float,
+    lower: float,
+    upper: float,
+    limit_ke: float,
+    limit_kd: float,
+    damping: float,
+    stiffness: float,
+    rest: float,
+):
+    """Newton's ``joint_force`` without drive targets: limit spring/damper, damping, stiffness."""
+    f = -damping * qd + stiffness * (rest - q)
+    if q < lower:
+        f += limit_ke * (lower - q) - limit_kd * qd
+    elif q > upper:
+        f += limit_ke * (upper - q) - limit_kd * qd
+    return f
+
+
+@wp.kernel
+def copy_into_slot_kernel(src: wp.array(dtype=wp.float32), dst: wp.array2d(dtype=wp.float32)):
+    """``dst[0, :] = src`` (differentiable)."""
+    i = wp.tid()
+    dst[0, i] = src[i]
+
+
+# ---------------------------------------------------------------------------------------------
+# code generation
+
+
+def _f(x: float) -> str:
+    return repr(float(np.float32(x)))
+
+
+def _vec3(v) -> str:
+    return f"wp.vec3({_f(v[0])}, {_f(v[1])}, {_f(v[2])})"
+
+
+def _quat(q) -> str:
+    return f"wp.quat({_f(q[0])}, {_f(q[1])}, {_f(q[2])}, {_f(q[3])})"
+
+
+def _transform(t) -> str:
+    t = np.asarray(t, dtype=np.float64)
+    return f"wp.transform({_vec3(t[:3])}, {_quat(t[3:7])})"
+
+
+def _mat33(m) -> str:
+    m = np.asarray(m, dtype=np.float64).reshape(3, 3)
+    return "wp.mat33(" + ", ".join(_f(x) for x in m.reshape(-1)) + ")"
+
+
+def _quat_inverse(q) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    return np.array([-q[0], -q[1], -q[2], q[3]]) / float(np.dot(q, q))
+
+
+def _transform_inverse(t) -> np.ndarray:
+    t = np.asarray(t, dtype=np.float64)
+    qi = _quat_inverse(t[3:7])
+    u, w = qi[:3], qi[3]
+    p = -t[:3]
+    p = p + 2.0 * np.cross(u, np.cross(u, p) + w * p)
+    return np.concatenate([p, qi])
+
+
+class _Model:
+    """The constants of one robot that the generated kernel bakes in."""
+
+    def __init__(self, builder: newton.ModelBuilder, gear: Sequence[float], act_offset: int) -> None:
+        b = builder
+        JT = newton.JointType
+        self.nb = b.body_count
+        self.nq = b.joint_coord_count
+        self.nd = b.joint_dof_count
+        if list(b.joint_child) != list(range(self.nb)):
+            raise NotImplementedError("expects joint i to be the inbound joint of body i")
+        if int(b.joint_type[0]) != int(JT.FREE) or int(b.joint_parent[0]) != -1:
+            raise NotImplementedError("expects a FREE root joint on body 0")
+        self.parent = [int(p) for p in b.joint_parent]
+        if any(self.parent[i] >= i for i in range(1, self.nb)):
+            raise NotImplementedError("expects parents to precede their children")
+        self.q_start = [int(x) for x in b.joint_q_start]
+        self.qd_start = [int(x) for x in b.joint_qd_start]
+        self.kind: list[tuple[str, int]] = []
+        for j in range(b.joint_count):
+            t = int(b.joint_type[j])
+            lin, ang = (int(x) for x in b.joint_dof_dim[j])
+            if j == 0:
+                self.kind.append(("free", 6))
+            elif t == int(JT.REVOLUTE):
+                self.kind.append(("revolute", 1))
+            elif t == int(JT.D6) and lin == 0 and ang in (1, 2, 3):
+                self.kind.append((f"d6_{ang}", ang))
+            else:
+                raise NotImplementedError(f"joint {j}: type {JT(t).name} with dof dims {(lin, ang)} is not supported")
+        self.axis = np.asarray(b.joint_axis, dtype=np.float64).reshape(-1, 3)
+        self.X_p = [np.asarray(x, dtype=np.float64) for x in b.joint_X_p]
+        self.X_c_inv = [_transform_inverse(x) for x in b.joint_X_c]
+        root_xc = np.asarray(b.joint_X_c[0], dtype=np.float64)
+        if not np.allclose(root_xc, [0, 0, 0, 0, 0, 0, 1]) or not np.allclose(self.X_p[0], [0, 0, 0, 0, 0, 0, 1]):
+            raise NotImplementedError("expects identity joint frames on the FREE root")
+        self.mass = np.asarray(b.body_mass, dtype=np.float64)
+        self.com = np.asarray(b.body_com, dtype=np.float64).reshape(-1, 3)
+        self.inertia = np.asarray(b.body_inertia, dtype=np.float64).reshape(-1, 3, 3)
+        self.gravity = np.asarray(b.gravity, dtype=np.float64).reshape(3)
+        self.armature = np.asarray(b.joint_armature, dtype=np.float64)
+        self.damping = np.asarray(b.joint_damping, dtype=np.float64)
+        self.stiffness = np.asarray(b.joint_stiffness, dtype=np.float64)
+        self.rest_q = np.asarray(b.joint_rest_q, dtype=np.float64)
+        self.lower = np.asarray(b.joint_limit_lower, dtype=np.float64)
+        self.upper = np.asarray(b.joint_limit_upper, dtype=np.float64)
+        self.limit_ke = np.asarray(b.joint_limit_ke, dtype=np.float64)
+        self.limit_kd = np.asarray(b.joint_limit_kd, dtype=np.float64)
+        if np.any(np.asarray(b.joint_target_ke)[6:] != 0) or np.any(np.asarray(b.joint_target_kd)[6:] != 0):
+            raise NotImplementedError("joint drive targets (target_ke/target_kd) are not supported")
+        self.gear = [float(g) for g in gear]
+        self.act_offset = int(act_offset)
+        self.contacts = contact_points_from_shapes(b)
+
+
+def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool) -> dict[int, list[str]]:
+    """Pass 1: forward kinematics, twists, bias accelerations and contacts, root to leaves; with
+    ``dynamics`` also the body inertias and bias forces (``I_b``, ``p_b``), else the contact
+    wrenches about each body's COM (written to ``wrench``)."""
+    emit(f"{I8}# root: origin of the solve frame at its COM, twist (v_com, w)")
+    emit(f"{I8}X_0 = wp.transform(wp.vec3(q_0, q_1, q_2), wp.quat(q_3, q_4, q_5, q_6))")
+    emit(f"{I8}o = wp.transform_point(X_0, {_vec3(m.com[0])})")
+    emit(f"{I8}v_0 = wp.spatial_vector(wp.vec3(qd_0, qd_1, qd_2), wp.vec3(qd_3, qd_4, qd_5))")
+    emit(f"{I8}ab_0 = wp.spatial_vector()")
+    S_names: dict[int, list[str]] = {}  # body -> motion subspace column names
+    for b in range(m.nb):
+        kind, k = m.kind[b]
+        if b > 0:
+            p = m.parent[b]
+            qs, ds = m.q_start[b], m.qd_start[b]
+            emit(f"{I8}# body {b} ({kind}, parent {p})")
+            emit(f"{I8}Xj_{b} = wp.transform_multiply(X_{p}, {_transform(m.X_p[b])})")
+            emit(f"{I8}Rj_{b} = wp.transform_get_rotation(Xj_{b})")
+            emit(f"{I8}r_{b} = wp.transform_get_translation(Xj_{b}) - o")
+            ax = [m.axis[ds + i] for i in range(k)]
+            if kind == "revolute" or kind == "d6_1":
+                emit(f"{I8}rot_{b} = wp.quat_from_axis_angle({_vec3(ax[0])}, q_{qs})")
+                emit(f"{I8}a_{b}_0 = wp.quat_rotate(Rj_{b}, {_vec3(ax[0])})")
+                emit(f"{I8}capp_{b} = wp.spatial_vector()")
+            elif kind == "d6_2":
+                emit(f"{I8}rot_{b}, _unused_{b} = compute_2d_rotational_dofs({_vec3(ax[0])}, {_vec3(ax[1])}, "
+                     f"q_{qs}, q_{qs + 1}, 0.0, 0.0)")  # fmt: skip
+                emit(f"{I8}l_{b}_0, l_{b}_1 = transform_2d_rotational_axes({_vec3(ax[0])}, {_vec3(ax[1])}, q_{qs})")
+                for i in range(2):
+                    emit(f"{I8}a_{b}_{i} = wp.quat_rotate(Rj_{b}, l_{b}_{i})")
+                emit(f"{I8}cw_{b} = wp.cross(a_{b}_0, a_{b}_1) * (qd_{ds} * qd_{ds + 1})")
+                emit(f"{I8}capp_{b} = wp.spatial_vector(wp.cross(r_{b}, cw_{b}), cw_{b})")
+            else:  # d6_3
+                emit(f"{I8}rot_{b}, _unused_{b} = compute_3d_rotational_dofs({_vec3(ax[0])}, {_vec3(ax[1])}, "
+                     f"{_vec3(ax[2])}, q_{qs}, q_{qs + 1}, q_{qs + 2}, 0.0, 0.0, 0.0)")  # fmt: skip
+                emit(f"{I8}l_{b}_0, l_{b}_1, l_{b}_2 = transform_3d_rotational_axes({_vec3(ax[0])}, {_vec3(ax[1])}, "
+                     f"{_vec3(ax[2])}, q_{qs}, q_{qs + 1})")  # fmt: skip
+                for i in range(3):
+                    emit(f"{I8}a_{b}_{i} = wp.quat_rotate(Rj_{b}, l_{b}_{i})")
+                emit(f"{I8}cw_{b} = (wp.cross(a_{b}_0, a_{b}_1) * (qd_{ds} * qd_{ds + 1}) "
+                     f"+ wp.cross(a_{b}_0, a_{b}_2) * (qd_{ds} * qd_{ds + 2}) "
+                     f"+ wp.cross(a_{b}_1, a_{b}_2) * (qd_{ds + 1} * qd_{ds + 2}))")  # fmt: skip
+                emit(f"{I8}capp_{b} = wp.spatial_vector(wp.cross(r_{b}, cw_{b}), cw_{b})")
+            S_names[b] = []
+            for i in range(k):
+                emit(f"{I8}S_{b}_{i} = wp.spatial_vector(wp.cross(r_{b}, a_{b}_{i}), a_{b}_{i})")
+                S_names[b].append(f"S_{b}_{i}")
+            emit(f"{I8}X_{b} = wp.transform_multiply(wp.transform_multiply(Xj_{b}, wp.transform(wp.vec3(), rot_{b})), "
+                 f"{_transform(m.X_c_inv[b])})")  # fmt: skip
+            vj = " + ".join(f"S_{b}_{i} * qd_{ds + i}" for i in range(k))
+            emit(f"{I8}vj_{b} = {vj}")
+            emit(f"{I8}v_{b} = v_{p} + vj_{b}")
+            emit(f"{I8}c_{b} = crm(v_{b}, vj_{b}) + capp_{b}")
+            emit(f"{I8}ab_{b} = ab_{p} + c_{b}")
+        if not dynamics:
+            emit(f"{I8}cm_{b} = wp.transform_point(X_{b}, {_vec3(m.com[b])}) - o")
+        else:
+            # inertia and bias force
+            emit(f"{I8}R_{b} = wp.quat_to_matrix(wp.transform_get_rotation(X_{b}))")
+            emit(f"{I8}cm_{b} = wp.transform_point(X_{b}, {_vec3(m.com[b])}) - o")
+            emit(f"{I8}I_{b} = spatial_inertia_at({_f(m.mass[b])}, cm_{b}, R_{b} @ {_mat33(m.inertia[b])} @ wp.transpose(R_{b}))")
+            emit(f"{I8}fg_{b} = g * {_f(m.mass[b])}")
+            emit(f"{I8}p_{b} = crf(v_{b}, I_{b} @ v_{b}) - wp.spatial_vector(fg_{b}, wp.cross(cm_{b}, fg_{b}))")
+        # contacts of this body
+        ct = m.contacts
+        pts = [i for i in range(ct.count) if int(ct.body[i]) == b]
+        for i in pts:
+            emit(f"{I8}fc_{i}, Kc_{i} = ground_contact(X_{b}, {_vec3(ct.point[i])}, {_f(ct.radius[i])}, o, v_{b}, "
+                 f"ab_{b}, ke, kd, kf, mu, dt_imp)")  # fmt: skip
+        if not dynamics:
+            f = " + ".join(f"fc_{i}" for i in pts) if pts else "wp.spatial_vector()"
+            emit(f"{I8}f_{b} = {f}")
+            emit(f"{I8}wrench[w * NB + {b}] = wp.spatial_vector(wp.spatial_top(f_{b}), "
+                 f"wp.spatial_bottom(f_{b}) - wp.cross(cm_{b}, wp.spatial_top(f_{b})))")  # fmt: skip
+        elif pts:
+            emit(f"{I8}p_{b} = p_{b} - (" + " + ".join(f"fc_{i}" for i in pts) + ")")
+            emit(f"{I8}I_{b} = I_{b} + " + " + ".join(f"Kc_{i}" for i in pts))
+
+    return S_names
+
+
+def generate_kernel_source(
+    builder: newton.ModelBuilder, *, gear: Sequence[float], act_offset: int = 6, implicit: bool = True
+) -> str:
+    """Warp source of the fused control-step kernel for one robot (see the module docstring)."""
+    m = _Model(builder, gear, act_offset)
+    nb, nq, nd = m.nb, m.nq, m.nd
+    na = len(m.gear)
+    L: list[str] = []
+    emit = L.append
+    I4 = "    "
+    I8 = I4 * 2
+
+    emit("import warp as wp")
+    emit("from torchrl_shac.envs.fused import crm, crf, spatial_inertia_at, solve6, ground_contact, joint_passive_force")
+    emit("from newton._src.sim.articulation import (")
+    emit("    transform_2d_rotational_axes, compute_2d_rotational_dofs,")
+    emit("    transform_3d_rotational_axes, compute_3d_rotational_dofs,")
+    emit(")")
+    emit("")
+    emit(f"NQ = {nq}")
+    emit(f"ND = {nd}")
+    emit(f"NA = {na}")
+    emit(f"NB = {nb}")
+    emit("")
+    emit("")
+    emit("@wp.kernel")
+    emit("def control_step_kernel(")
+    emit("    q_buf: wp.array2d(dtype=wp.float32),")
+    emit("    qd_buf: wp.array2d(dtype=wp.float32),")
+    emit("    action: wp.array(dtype=wp.float32),")
+    emit("    action_strength: wp.array(dtype=wp.float32),")
+    emit("    contact_ke: wp.array(dtype=wp.float32),")
+    emit("    contact_kd: wp.array(dtype=wp.float32),")
+    emit("    contact_kf: wp.array(dtype=wp.float32),")
+    emit("    contact_mu: wp.array(dtype=wp.float32),")
+    emit("    num_substeps: int,")
+    emit("    num_slots: int,")
+    emit("    dt: float,")
+    emit("    q_out: wp.array(dtype=wp.float32),")
+    emit("    qd_out: wp.array(dtype=wp.float32),")
+    emit("):")
+    emit(f"{I4}w = wp.tid()")
+    emit(f"{I4}ke = contact_ke[w]")
+    emit(f"{I4}kd = contact_kd[w]")
+    emit(f"{I4}kf = contact_kf[w]")
+    emit(f"{I4}mu = contact_mu[w]")
+    emit(f"{I4}strength = action_strength[w]")
+    emit(f"{I4}dt_imp = dt" if implicit else f"{I4}dt_imp = 0.0")
+    # actuation (constant over the control step)
+    act_dof = {}
+    for k in range(na):
+        emit(f"{I4}tau_act_{k} = action[w * NA + {k}] * ({_f(m.gear[k])} * strength)")
+        act_dof[m.act_offset + k] = f"tau_act_{k}"
+    emit(f"{I4}g = {_vec3(m.gravity)}")
+    emit(f"{I4}for s in range(num_substeps):")
+    emit(f"{I8}si = s % num_slots")
+    emit(f"{I8}so = (s + 1) % num_slots")
+    for i in range(nq):
+        emit(f"{I8}q_{i} = q_buf[si, w * NQ + {i}]")
+    for i in range(nd):
+        emit(f"{I8}qd_{i} = qd_buf[si, w * ND + {i}]")
+
+    S_names = _emit_kinematics(m, emit, I8, dynamics=True)
+
+    # ---- joint forces
+    emit(f"{I8}# generalized forces of the joints")
+    for b in range(1, nb):
+        kind, k = m.kind[b]
+        qs, ds = m.q_start[b], m.qd_start[b]
+        for i in range(k):
+            d, c = ds + i, qs + i
+            terms = [
+                f"joint_passive_force(q_{c}, qd_{d}, {_f(m.lower[d])}, {_f(m.upper[d])}, {_f(m.limit_ke[d])}, "
+                f"{_f(m.limit_kd[d])}, {_f(m.damping[d])}, {_f(m.stiffness[d])}, {_f(m.rest_q[c])})"
+            ]
+            if d in act_dof:
+                terms.append(act_dof[d])
+            emit(f"{I8}tau_{d} = " + " + ".join(terms))
+
+    # ---- pass 2: articulated inertias, leaves to root
+    children = {b: [c for c in range(1, nb) if m.parent[c] == b] for b in range(nb)}
+    emit(f"{I8}# articulated-body inertias, leaves to root")
+    for b in range(nb - 1, -1, -1):
+        kids = children[b]
+        if kids:
+            emit(f"{I8}IA_{b} = I_{b} + " + " + ".join(f"Ia_{c}" for c in kids))
+            emit(f"{I8}pA_{b} = p_{b} + " + " + ".join(f"pa_{c}" for c in kids))
+        else:
+            emit(f"{I8}IA_{b} = I_{b}")
+            emit(f"{I8}pA_{b} = p_{b}")
+        if b == 0:
+            break
+        kind, k = m.kind[b]
+        ds = m.qd_start[b]
+        S = S_names[b]
+        for i in range(k):
+            emit(f"{I8}U_{b}_{i} = IA_{b} @ {S[i]}")
+            emit(f"{I8}u_{b}_{i} = tau_{ds + i} - wp.dot({S[i]}, pA_{b})")
+        diag = [f"{_f(m.armature[ds + i])} + dt_imp * {_f(m.damping[ds + i])}" for i in range(k)]
+        if k == 1:
+            emit(f"{I8}Dinv_{b} = 1.0 / (wp.dot({S[0]}, U_{b}_0) + {diag[0]})")
+            emit(f"{I8}V_{b}_0 = U_{b}_0 * Dinv_{b}")
+            emit(f"{I8}Ia_{b} = IA_{b} - wp.outer(U_{b}_0, V_{b}_0)")
+            emit(f"{I8}pa_{b} = pA_{b} + Ia_{b} @ c_{b} + V_{b}_0 * u_{b}_0")
+        else:
+            mt = f"wp.mat{k}{k}" if k in (2, 3) else None
+            entries = []
+            for r in range(k):
+                for c in range(k):
+                    e = f"wp.dot({S[r]}, U_{b}_{c})"
+                    if r == c:
+                        e += f" + {diag[r]}"
+                    entries.append(e)
+            emit(f"{I8}Dinv_{b} = wp.inverse({mt}({', '.join(entries)}))")
+            for r in range(k):
+                emit(f"{I8}V_{b}_{r} = " + " + ".join(f"U_{b}_{c} * Dinv_{b}[{r}, {c}]" for c in range(k)))
+            emit(f"{I8}Ia_{b} = IA_{b} - (" + " + ".join(f"wp.outer(U_{b}_{r}, V_{b}_{r})" for r in range(k)) + ")")
+            emit(f"{I8}pa_{b} = pA_{b} + Ia_{b} @ c_{b} + " + " + ".join(f"V_{b}_{r} * u_{b}_{r}" for r in range(k)))
+
+    # ---- pass 3: accelerations, root to leaves
+    emit(f"{I8}# accelerations, root to leaves")
+    arm0 = [_f(m.armature[i]) for i in range(6)]
+    emit(f"{I8}D_0 = IA_0 + wp.spatial_matrix({', '.join(arm0[r] if r == c else '0.0' for r in range(6) for c in range(6))})")
+    emit(f"{I8}acc_0 = solve6(D_0, -pA_0)")
+    for b in range(1, nb):
+        kind, k = m.kind[b]
+        ds = m.qd_start[b]
+        p = m.parent[b]
+        emit(f"{I8}ap_{b} = acc_{p} + c_{b}")
+        if k == 1:
+            emit(f"{I8}qdd_{ds} = Dinv_{b} * (u_{b}_0 - wp.dot(U_{b}_0, ap_{b}))")
+        else:
+            for r in range(k):
+                emit(f"{I8}e_{b}_{r} = u_{b}_{r} - wp.dot(U_{b}_{r}, ap_{b})")
+            for r in range(k):
+                emit(f"{I8}qdd_{ds + r} = " + " + ".join(f"Dinv_{b}[{r}, {c}] * e_{b}_{c}" for c in range(k)))
+        emit(f"{I8}acc_{b} = ap_{b} + " + " + ".join(f"{S_names[b][r]} * qdd_{ds + r}" for r in range(k)))
+
+    # ---- integration
+    emit(f"{I8}# semi-implicit Euler; the root at its COM (Newton's FREE joint)")
+    emit(f"{I8}w0 = wp.vec3(qd_3, qd_4, qd_5)")
+    emit(f"{I8}vc0 = wp.vec3(qd_0, qd_1, qd_2)")
+    emit(f"{I8}w_new = w0 + wp.spatial_bottom(acc_0) * dt")
+    emit(f"{I8}vc_new = vc0 + (wp.spatial_top(acc_0) + wp.cross(w0, vc0)) * dt")
+    emit(f"{I8}r0 = wp.quat(q_3, q_4, q_5, q_6)")
+    emit(f"{I8}r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))")
+    emit(f"{I8}x_new = o + vc_new * dt - wp.quat_rotate(r_new, {_vec3(m.com[0])})")
+    outs_q = ["x_new[0]", "x_new[1]", "x_new[2]", "r_new[0]", "r_new[1]", "r_new[2]", "r_new[3]"]
+    outs_qd = ["vc_new[0]", "vc_new[1]", "vc_new[2]", "w_new[0]", "w_new[1]", "w_new[2]"]
+    for b in range(1, nb):
+        kind, k = m.kind[b]
+        qs, ds = m.q_start[b], m.qd_start[b]
+        for i in range(k):
+            emit(f"{I8}qdn_{ds + i} = qd_{ds + i} + qdd_{ds + i} * dt")
+            emit(f"{I8}qn_{qs + i} = q_{qs + i} + qdn_{ds + i} * dt")
+            outs_q.append(f"qn_{qs + i}")
+            outs_qd.append(f"qdn_{ds + i}")
+    assert len(outs_q) == nq and len(outs_qd) == nd
+    for i, e in enumerate(outs_q):
+        emit(f"{I8}q_buf[so, w * NQ + {i}] = {e}")
+    for i, e in enumerate(outs_qd):
+        emit(f"{I8}qd_buf[so, w * ND + {i}] = {e}")
+    emit(f"{I8}if s == num_substeps - 1:")
+    for i, e in enumerate(outs_q):
+        emit(f"{I8}{I4}q_out[w * NQ + {i}] = {e}")
+    for i, e in enumerate(outs_qd):
+        emit(f"{I8}{I4}qd_out[w * ND + {i}] = {e}")
+    # ---- diagnostics: contact wrenches of a state (forward only)
+    emit("")
+    emit("")
+    emit("@wp.kernel(enable_backward=False)")
+    emit("def contact_wrench_kernel(")
+    emit("    joint_q: wp.array(dtype=wp.float32),")
+    emit("    joint_qd: wp.array(dtype=wp.float32),")
+    emit("    contact_ke: wp.array(dtype=wp.float32),")
+    emit("    contact_kd: wp.array(dtype=wp.float32),")
+    emit("    contact_kf: wp.array(dtype=wp.float32),")
+    emit("    contact_mu: wp.array(dtype=wp.float32),")
+    emit("    wrench: wp.array(dtype=wp.spatial_vector),")
+    emit("):")
+    emit(f"{I4}w = wp.tid()")
+    for k in ("ke", "kd", "kf", "mu"):
+        emit(f"{I4}{k} = contact_{k}[w]")
+    emit(f"{I4}dt_imp = 0.0")
+    for i in range(nq):
+        emit(f"{I4}q_{i} = joint_q[w * NQ + {i}]")
+    for i in range(nd):
+        emit(f"{I4}qd_{i} = joint_qd[w * ND + {i}]")
+    _emit_kinematics(m, emit, I4, dynamics=False)
+    return "\n".join(L) + "\n"
+
+
+def _cache_dir() -> str:
+    d = os.environ.get("TORCHRL_SHAC_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "torchrl_shac")
+    d = os.path.join(d, "kernels")
+    os.makedirs(d, exist_ok=True)
+    return d
+
+
+#: CPU builds: LLVM's default inlining at -O1 compiles the Ant kernel in ~13 s instead of ~33 s
+#: (Warp's default -O2 with raised inlining thresholds) and runs it at about the same speed
+CPU_MODULE_OPTIONS = {"optimization_level": 1, "cpu_compiler_flags": "-march=native"}
+
+
+def _load_generated(source: str, tag: str, device: wp.context.Device):
+    if device.is_cpu:
+        source = source.replace("import warp as wp\n", f"import warp as wp\nwp.set_module_options({CPU_MODULE_OPTIONS!r})\n", 1)
+        tag += "_cpu"
+    digest = hashlib.sha1(f"{GENERATOR_VERSION}\n{source}".encode()).hexdigest()[:16]
+    name = f"torchrl_shac_fused_{tag}_{digest}"
+    if name in sys.modules:
+        return sys.modules[name]
+    path = os.path.join(_cache_dir(), name + ".py")
+    if not os.path.exists(path):
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "w") as f:
+            f.write(source)
+        os.replace(tmp, path)
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+class FusedArticulatedSim:
+    """``num_envs`` copies of one floating-base robot, one fused Warp kernel per control step.
+
+    The drop-in alternative to :class:`~torchrl_shac.envs.articulation.ArticulatedSim` (same
+    constructor arguments and :meth:`simulate` contract); see the module docstring for the
+    method and how it differs.
+
+    Args:
+        template: the robot (one world) with its joint constants set, e.g. from
+            :func:`~torchrl_shac.envs.articulation.load_mjcf_template`.
+        num_envs: number of worlds.
+        device: Warp device.
+        substeps: substeps per control step.
+        frame_dt: control step length.
+        gear: per-actuated-dof torque scale (times the per-world ``action_strength``).
+        act_offset: first actuated dof in a world (6 after the free root).
+        implicit_contact: backward-Euler contact dampers, sticking friction and joint damping
+            (default), else dflex's explicit update.
+    """
+
+    def __init__(
+        self,
+        template: newton.ModelBuilder,
+        *,
+        num_envs: int,
+        device: wp.context.Device | str,
+        substeps: int,
+        frame_dt: float,
+        gear: Sequence[float],
+        act_offset: int = 6,
+        implicit_contact: bool = True,
+    ) -> None:
+        self.num_envs = int(num_envs)
+        self.device = wp.get_device(device)
+        self.substeps = int(substeps)
+        self.dt = float(frame_dt) / self.substeps
+        self.implicit_contact = bool(implicit_contact)
+        self.template = template
+        self.contacts = contact_points_from_shapes(template)
+        self.bodies_per_world = template.body_count
+        self.coords_per_world = template.joint_coord_count
+        self.dofs_per_world = template.joint_dof_count
+        self.act_dim = len(gear)
+        self.body_com = np.asarray(template.body_com, dtype=np.float32).reshape(-1, 3)
+        source = generate_kernel_source(template, gear=gear, act_offset=act_offset, implicit=self.implicit_contact)
+        self.source = source
+        self._module = _load_generated(source, f"{self.bodies_per_world}b{self.dofs_per_world}d", self.device)
+        self._kernel = self._module.control_step_kernel
+        self._scratch: dict[str, wp.array] = {}
+
+    def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
+        """Ground-contact wrenches ``[num_envs * bodies]`` (force, torque about the body COM;
+        world frame) of a state: the forces of the next substep. Forward only (diagnostics)."""
+        f = wp.zeros(self.num_envs * self.bodies_per_world, dtype=wp.spatial_vector, device=self.device)
+        wp.launch(
+            self._module.contact_wrench_kernel,
+            dim=self.num_envs,
+            inputs=[joint_q, joint_qd, params["contact_ke"], params["contact_kd"], params["contact_kf"],
+                    params["contact_mu"]],
+            outputs=[f],
+            device=self.device,
+        )  # fmt: skip
+        return f
+
+    def _buffers(self, record: bool) -> tuple[wp.array, wp.array]:
+        n = self.num_envs
+        if record:
+            slots = self.substeps + 1
+            qb = wp.zeros((slots, n * self.coords_per_world), dtype=wp.float32, device=self.device, requires_grad=True)
+            qdb = wp.zeros((slots, n * self.dofs_per_world), dtype=wp.float32, device=self.device, requires_grad=True)
+            return qb, qdb
+        if "q" not in self._scratch:
+            self._scratch["q"] = wp.zeros((2, n * self.coords_per_world), dtype=wp.float32, device=self.device)
+            self._scratch["qd"] = wp.zeros((2, n * self.dofs_per_world), dtype=wp.float32, device=self.device)
+        return self._scratch["q"], self._scratch["qd"]
+
+    def simulate(
+        self,
+        action: wp.array,
+        joint_q: wp.array,
+        joint_qd: wp.array,
+        params: dict[str, wp.array],
+        joint_q_out: wp.array,
+        joint_qd_out: wp.array,
+        *,
+        record: bool,
+    ) -> None:
+        """One control step: ``(joint_q, joint_qd) -> (joint_q_out, joint_qd_out)`` (flat arrays,
+        world-major, Newton's public convention). With ``record`` (under a ``wp.Tape``) the
+        substep states go to fresh buffers so that the tape's backward pass is exact."""
+        qb, qdb = self._buffers(record)
+        dev = self.device
+        wp.launch(copy_into_slot_kernel, dim=joint_q.shape[0], inputs=[joint_q], outputs=[qb], device=dev)
+        wp.launch(copy_into_slot_kernel, dim=joint_qd.shape[0], inputs=[joint_qd], outputs=[qdb], device=dev)
+        wp.launch(
+            self._kernel,
+            dim=self.num_envs,
+            inputs=[qb, qdb, action, params["action_strength"], params["contact_ke"], params["contact_kd"],
+                    params["contact_kf"], params["contact_mu"], self.substeps, qb.shape[0], self.dt],
+            outputs=[joint_q_out, joint_qd_out],
+            device=dev,
+        )  # fmt: skip
