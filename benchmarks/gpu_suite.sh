@@ -14,6 +14,14 @@ export PYTHONPATH=/tmp/site:$PWD OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
 OUT=${OUT:-/tmp/gpu_out}; mkdir -p "$OUT" runs
 what=${1:?usage: gpu_suite.sh throughput|epochs|train ENV SECONDS|study ENV}
 case "$what" in
+  fused)  # issue 3: the fused solver at 64..4096 worlds, Newton's path at 64 in the same run; issue 5 epochs
+    timeout 280 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
+      --repeats 2 --device cuda:0 --out "$OUT/tp_fused.json" 2>&1 | grep -v -i warn | tail -12
+    timeout 100 python benchmarks/env_throughput.py --envs ant humanoid --solvers newton --num-envs 64 --repeats 1 \
+      --device cuda:0 --out "$OUT/tp_newton.json" 2>&1 | grep -v -i warn | tail -5
+    timeout 150 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 4 \
+      --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -10
+    timeout 50 python -m pytest -q -m gpu tests 2>&1 | tail -3 ;;
   throughput)
     for e in ant humanoid cartpole_swingup hopper cheetah; do
       timeout 150 python benchmarks/env_throughput.py --envs "$e" --num-envs 64 256 1024 4096 --repeats 2 \

@@ -20,12 +20,21 @@ The generalized coordinates are Newton's public ones (``joint_q``: root position
 quaternion, joint angles; ``joint_qd``: root COM velocity and angular velocity in the world
 frame, joint rates), joint coordinates and axes follow Newton's ``jcalc`` (its D6 axis transport
 functions are called directly), and the forces are those of :mod:`torchrl_shac.envs.articulation`:
-the two solvers integrate the same model. Differences: the articulated inertia is refreshed at
-every substep (the Newton path forms ``H`` once per control step, dflex's mass-matrix caching),
-and with ``implicit_contact`` the stiff velocity terms (contact dampers while approaching,
-sticking friction, joint damping) enter the solve backward-Euler exactly as in the Newton path:
-a contact term ``c d d^T`` at a point becomes the rank-one spatial inertia ``dt c w w^T``
-(``w`` the unit force ``d`` at the point) of its body, so ABA solves the same linear system.
+the two solvers integrate the same model (with one substep per control step and no root
+armature they agree to float32 rounding, ``tests/test_fused_solver.py``). Differences:
+
+* the articulated inertia is refreshed at every substep (the Newton path forms ``H`` once per
+  control step, dflex's mass-matrix caching);
+* the FREE root's armature (DiffRL's Ant puts 0.05 on every dof, root included) is added in
+  twist coordinates at the root's COM. Newton and dflex add it in their root coordinates, twists
+  at the world origin, where a diagonal armature ``a`` becomes an extra rotational inertia of
+  about ``a |x|^2`` at a distance ``|x|`` from the origin: 20 kg m^2 on a 2.2 kg m^2 torso once the
+  Ant has walked 20 m. Here the dynamics do not depend on where the robot is;
+* the same (not a difference): with ``implicit_contact`` the stiff velocity terms (contact
+  dampers while approaching, sticking friction, joint damping) enter the solve backward-Euler as
+  in the Newton path; a contact term ``c d d^T`` at a point becomes the rank-one spatial inertia
+  ``dt c w w^T`` (``w`` the unit force ``d`` at the point) of its body, so ABA solves the same
+  linear system.
 
 Differentiation: the kernel reads substep ``s`` from ``q_buf[s]`` and writes ``q_buf[s + 1]``;
 while recording every slot is written once, so Warp's adjoint (which replays each iteration of

@@ -1,0 +1,144 @@
+"""The fused one-kernel-per-step solver against Newton's Featherstone path (CPU).
+
+With one substep per control step both solvers form the joint-space inertia at every substep,
+so they integrate the same equations and must agree to float32 rounding; with DiffRL's substeps
+the Newton path keeps ``H`` for the whole control step (dflex's mass-matrix caching) and the two
+differ by O(dt). The gradient checks of the fused solver (finite differences, 32-step norms,
+stability) are the env tests in ``test_ant_humanoid.py``, which run on it by default.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+import warp as wp
+from fd_helpers import make_test_env
+
+from torchrl_shac.envs import make_env
+from torchrl_shac.envs.articulation import ArticulatedSim
+from torchrl_shac.envs.fused import FusedArticulatedSim, _cache_dir, generate_kernel_source
+
+
+def _run(sim, actions, q, qd, params):
+    for a in actions:
+        qo, qdo = torch.empty_like(q), torch.empty_like(qd)
+        sim.simulate(
+            wp.from_torch(a.contiguous().reshape(-1)),
+            wp.from_torch(q.contiguous().reshape(-1)),
+            wp.from_torch(qd.contiguous().reshape(-1)),
+            {k: wp.from_torch(v.contiguous()) for k, v in params.items()},
+            wp.from_torch(qo.reshape(-1)),
+            wp.from_torch(qdo.reshape(-1)),
+            record=False,
+        )
+        q, qd = qo, qdo
+    return q, qd
+
+
+def _pair(env, implicit: bool):
+    # Newton (like dflex) adds the FREE root's armature in twist coordinates at the world origin,
+    # the fused solver at the root COM (see envs/fused.py); without root armature they coincide
+    template = copy.deepcopy(env.sim.template)
+    template.joint_armature = [0.0] * 6 + list(template.joint_armature[6:])
+    kw = dict(num_envs=env.num_envs, device="cpu", substeps=1, frame_dt=env.sim.dt, gear=env.gear,
+              implicit_contact=implicit)  # fmt: skip
+    return ArticulatedSim(template, **kw), FusedArticulatedSim(template, **kw)
+
+
+@pytest.mark.parametrize("name, implicit", [("ant", True), ("ant", False), ("humanoid", True)])
+def test_same_equations_as_newton_per_substep(name, implicit):
+    env = make_test_env(name, num_envs=4)
+    td = env.reset()  # stochastic init: feet on or near the ground, random joint angles and rates
+    q, qd = td["state", "joint_q"], td["state", "joint_qd"]
+    params = {k: td["params", k] for k in env.param_keys}
+    actions = torch.rand(40, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    newton_sim, fused_sim = _pair(env, implicit)
+    qa, qda = _run(newton_sim, actions, q, qd, params)
+    qb, qdb = _run(fused_sim, actions, q, qd, params)
+    assert torch.isfinite(qb).all() and torch.isfinite(qdb).all()
+    assert (qa - q).abs().max() > 1e-3  # it moved
+    assert torch.allclose(qa, qb, atol=2e-6, rtol=0)
+    assert torch.allclose(qda, qdb, atol=2e-5 * float(qda.abs().max()), rtol=0)
+
+
+def test_dynamics_are_translation_invariant():
+    """Shifting a world horizontally shifts its trajectory and changes nothing else (the fused
+    solver's root armature acts at the COM; Newton's, at the world origin, would not pass)."""
+    env = make_test_env("ant", num_envs=2)
+    td = env.reset()
+    q, qd = td["state", "joint_q"], td["state", "joint_qd"]
+    params = {k: td["params", k] for k in env.param_keys}
+    actions = torch.rand(20, 2, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    shift = torch.zeros_like(q)
+    shift[:, 0], shift[:, 1] = 40.0, -25.0
+    qa, qda = _run(env.sim, actions, q, qd, params)
+    qb, qdb = _run(env.sim, actions, q + shift, qd, params)
+    assert torch.allclose(qb - shift, qa, atol=5e-5)
+    assert torch.allclose(qdb, qda, atol=1e-3)
+
+
+@pytest.mark.parametrize("name", ["ant", "humanoid"])
+def test_env_step_close_to_newton_env(name):
+    fused = make_test_env(name, num_envs=3, solver="fused")
+    newton_env = make_test_env(name, num_envs=3, solver="newton")
+    assert isinstance(fused.sim, FusedArticulatedSim) and isinstance(newton_env.sim, ArticulatedSim)
+    td = fused.reset()
+    td["action"] = torch.rand(3, fused.action_dim, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    a, b = fused.step(td.clone()), newton_env.step(td.clone())
+    # one control step of DiffRL's substeps: the Newton path keeps H fixed over them
+    assert torch.allclose(a["next", "state", "joint_q"], b["next", "state", "joint_q"], atol=3e-3)
+    assert torch.allclose(a["next", "observation"][:, :5], b["next", "observation"][:, :5], atol=1e-2)
+
+
+def test_contact_wrenches_match_newton():
+    fused = make_test_env("ant", num_envs=3, solver="fused")
+    newton_env = make_test_env("ant", num_envs=3, solver="newton")
+    td = fused.reset()
+    state, params = td["state"].clone(), td["params"]
+    state["joint_q"][:, 2] -= 0.3  # feet into the ground
+    fa, fb = fused.contact_forces(state, params), newton_env.contact_forces(state, params)
+    assert fa.shape == fb.shape == (3, 9, 6)
+    assert fa[..., 2].sum() > 0  # the ground pushes up
+    assert torch.allclose(fa, fb, atol=1e-2 * float(fb.abs().max()))
+
+
+def test_gradients_reach_every_input():
+    env = make_test_env("ant", num_envs=2)
+    td = env.reset()
+    a = torch.zeros(2, env.action_dim, requires_grad=True)
+    td["action"] = a
+    for k in env.param_keys:
+        td["params", k] = td["params", k].clone().requires_grad_(True)
+    td["state", "joint_q"] = td["state", "joint_q"].clone().requires_grad_(True)
+    out = env.step(td)
+    out["next", "reward"].sum().backward()
+    assert a.grad.abs().sum() > 0
+    assert td["state", "joint_q"].grad.abs().sum() > 0
+    for k in env.param_keys:
+        assert torch.isfinite(td["params", k].grad).all()
+
+
+def test_solver_argument_is_validated():
+    with pytest.raises(ValueError, match="solver='bogus'"):
+        make_env("ant", num_envs=1, solver="bogus")
+    with pytest.raises(ValueError, match=r"supports \['newton'\]"):
+        make_env("hopper", num_envs=1, solver="fused")
+
+
+def test_unsupported_topology_is_refused():
+    hopper = make_test_env("hopper", num_envs=1)  # planar D6 root: not a FREE root
+    with pytest.raises(NotImplementedError, match="FREE root"):
+        generate_kernel_source(hopper.sim.template, gear=hopper.gear)
+
+
+def test_generated_source_is_deterministic_and_cached(tmp_path, monkeypatch):
+    env = make_test_env("ant", num_envs=1)
+    src = generate_kernel_source(env.sim.template, gear=env.gear)
+    assert src == generate_kernel_source(env.sim.template, gear=env.gear)
+    assert "def control_step_kernel(" in src and "def contact_wrench_kernel(" in src
+    assert src != generate_kernel_source(env.sim.template, gear=env.gear, implicit=False)
+    assert env.sim.source == src
+    monkeypatch.setenv("TORCHRL_SHAC_CACHE", str(tmp_path))
+    assert _cache_dir() == str(tmp_path / "kernels") and (tmp_path / "kernels").is_dir()
