@@ -3,6 +3,8 @@
 #
 # Stage the wheels first (see ../shared/tools/stage-device-wheels.sh: three calls carrying
 # .device-wheels/p1..p3), then on the warm machine:
+#   bash benchmarks/gpu_suite.sh fused        # issue 3/5: fused solver (compile, throughput), epoch times
+#   bash benchmarks/gpu_suite.sh train_ant 400  # issue 4: SHAC on Ant, 3 seeds at once, time-limited
 #   bash benchmarks/gpu_suite.sh throughput   # issue 3: env-steps/s, all envs, 64..4096 worlds
 #   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM
 #   bash benchmarks/gpu_suite.sh train ant 480   # issue 4/6: 3 seeds x {SHAC, SHAC-ASAM, PPO}, time-limited
@@ -15,6 +17,8 @@ OUT=${OUT:-/tmp/gpu_out}; mkdir -p "$OUT" runs
 what=${1:?usage: gpu_suite.sh throughput|epochs|train ENV SECONDS|study ENV}
 case "$what" in
   fused)  # issue 3: the fused solver at 64..4096 worlds, Newton's path at 64 in the same run; issue 5 epochs
+    timeout 300 python benchmarks/first_step_time.py --envs ant humanoid --device cuda:0 2>&1 | grep -v -i warn \
+      | tee "$OUT/first_step.jsonl"
     timeout 280 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
       --repeats 2 --device cuda:0 --out "$OUT/tp_fused.json" 2>&1 | grep -v -i warn | tail -12
     timeout 100 python benchmarks/env_throughput.py --envs ant humanoid --solvers newton --num-envs 64 --repeats 1 \
@@ -22,6 +26,13 @@ case "$what" in
     timeout 150 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 4 \
       --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -10
     timeout 50 python -m pytest -q -m gpu tests 2>&1 | tail -3 ;;
+  train_ant)  # issue 4: SHAC on Ant with the fused solver, 3 seeds at once, time-limited (${2:-400} s)
+    for s in 0 1 2; do
+      timeout 560 python examples/train_shac.py --env ant --seed $s --device cuda:0 --out runs/ant_fused_shac_s$s \
+        --time-limit-s "${2:-400}" --progress-bar false > runs/ant_fused_shac_s$s.log 2>&1 &
+    done
+    wait
+    tar czf "$OUT/ant_fused_runs.tar.gz" --exclude='*.pt' runs/ant_fused_* ;;
   throughput)
     for e in ant humanoid cartpole_swingup hopper cheetah; do
       timeout 150 python benchmarks/env_throughput.py --envs "$e" --num-envs 64 256 1024 4096 --repeats 2 \

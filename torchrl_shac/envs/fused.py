@@ -64,7 +64,7 @@ from torchrl_shac.envs.articulation import contact_points_from_shapes
 
 __all__ = ["FusedArticulatedSim", "generate_kernel_source"]
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -152,15 +152,17 @@ def ground_contact(
 ):
     """dflex's penalty contact of one sphere with the plane ``z = 0``.
 
-    Returns ``(f, K)``: the contact wrench about the origin (plus, when ``dt_implicit > 0``,
-    ``dt K abar``, see the module docstring) and the implicit inertia term ``dt K``.
-    ``v`` is the body's twist, ``abar`` its acceleration at ``qdd = 0``.
+    Returns ``(f, c, r)``: the contact wrench about the origin (plus, when ``dt_implicit > 0``,
+    ``dt K abar``, see the module docstring), the implicit coefficients ``c = dt (kf_x, kf_y, kd)``
+    of the terms that are active (zero otherwise) and the point ``r`` relative to the origin, from
+    which :func:`contact_inertia_blocks` forms ``dt K``. ``v`` is the body's twist, ``abar`` its
+    acceleration at ``qdd = 0``.
     """
     p = wp.transform_point(X, point) - wp.vec3(0.0, 0.0, radius)
     f_out = wp.spatial_vector()
-    K = wp.spatial_matrix()
+    c = wp.vec3()
+    r = p - origin
     if p[2] < 0.0:
-        r = p - origin
         vp = wp.spatial_top(v) + wp.cross(wp.spatial_bottom(v), r)
         fn = p[2] * ke
         fd = wp.min(vp[2], 0.0) * kd
@@ -169,21 +171,46 @@ def ground_contact(
         ftx_raw = kf * vp[0]
         fty_raw = kf * vp[1]
         f = wp.vec3(-wp.clamp(ftx_raw, lower, upper), -wp.clamp(fty_raw, lower, upper), -(fn + fd))
-        f_out = wp.spatial_vector(f, wp.cross(r, f))
         if dt_implicit > 0.0:
-            if vp[2] < 0.0:
-                wz = wp.spatial_vector(wp.vec3(0.0, 0.0, 1.0), wp.cross(r, wp.vec3(0.0, 0.0, 1.0)))
-                K += (dt_implicit * kd) * wp.outer(wz, wz)
-                f_out += (dt_implicit * kd * wp.dot(wz, abar)) * wz
+            cx = float(0.0)
+            cy = float(0.0)
+            cz = float(0.0)
             if ftx_raw > lower and ftx_raw < upper:
-                wx = wp.spatial_vector(wp.vec3(1.0, 0.0, 0.0), wp.cross(r, wp.vec3(1.0, 0.0, 0.0)))
-                K += (dt_implicit * kf) * wp.outer(wx, wx)
-                f_out += (dt_implicit * kf * wp.dot(wx, abar)) * wx
+                cx = dt_implicit * kf
             if fty_raw > lower and fty_raw < upper:
-                wy = wp.spatial_vector(wp.vec3(0.0, 1.0, 0.0), wp.cross(r, wp.vec3(0.0, 1.0, 0.0)))
-                K += (dt_implicit * kf) * wp.outer(wy, wy)
-                f_out += (dt_implicit * kf * wp.dot(wy, abar)) * wy
-    return f_out, K
+                cy = dt_implicit * kf
+            if vp[2] < 0.0:
+                cz = dt_implicit * kd
+            c = wp.vec3(cx, cy, cz)
+            # dt K abar = sum_d c_d w_d (w_d . abar) with w_d = (d, r x d): the point's acceleration
+            a_p = wp.spatial_top(abar) + wp.cross(wp.spatial_bottom(abar), r)
+            f = f + wp.cw_mul(c, a_p)
+        f_out = wp.spatial_vector(f, wp.cross(r, f))
+    return f_out, c, r
+
+
+@wp.func
+def contact_inertia_blocks(c: wp.vec3, r: wp.vec3):
+    """Blocks of one point's implicit term ``dt K = sum_d c_d w_d w_d^T`` (``w_d = (d, r x d)``):
+    ``K = [[diag(c), -B], [-B^T, D]]`` with ``B = diag(c) [r]x`` and ``D = -[r]x B``."""
+    R = wp.skew(r)
+    B = wp.diag(c) @ R
+    return B, -(R @ B)
+
+
+@wp.func
+def spatial_from_blocks(c: wp.vec3, B: wp.mat33, D: wp.mat33):
+    """``[[diag(c), -B], [-B^T, D]]`` as a spatial matrix (summed contact terms of a body)."""
+    # fmt: off
+    return wp.spatial_matrix(
+        c[0], 0.0, 0.0, -B[0, 0], -B[0, 1], -B[0, 2],
+        0.0, c[1], 0.0, -B[1, 0], -B[1, 1], -B[1, 2],
+        0.0, 0.0, c[2], -B[2, 0], -B[2, 1], -B[2, 2],
+        -B[0, 0], -B[1, 0], -B[2, 0], D[0, 0], D[0, 1], D[0, 2],
+        -B[0, 1], -B[1, 1], -B[2, 1], D[1, 0], D[1, 1], D[1, 2],
+        -B[0, 2], -B[1, 2], -B[2, 2], D[2, 0], D[2, 1], D[2, 2],
+    )
+    # fmt: on
 
 
 @wp.func
@@ -376,8 +403,8 @@ def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool) -> dict[int, l
         ct = m.contacts
         pts = [i for i in range(ct.count) if int(ct.body[i]) == b]
         for i in pts:
-            emit(f"{I8}fc_{i}, Kc_{i} = ground_contact(X_{b}, {_vec3(ct.point[i])}, {_f(ct.radius[i])}, o, v_{b}, "
-                 f"ab_{b}, ke, kd, kf, mu, dt_imp)")  # fmt: skip
+            emit(f"{I8}fc_{i}, cc_{i}, rc_{i} = ground_contact(X_{b}, {_vec3(ct.point[i])}, {_f(ct.radius[i])}, o, "
+                 f"v_{b}, ab_{b}, ke, kd, kf, mu, dt_imp)")  # fmt: skip
         if not dynamics:
             f = " + ".join(f"fc_{i}" for i in pts) if pts else "wp.spatial_vector()"
             emit(f"{I8}f_{b} = {f}")
@@ -385,7 +412,11 @@ def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool) -> dict[int, l
                  f"wp.spatial_bottom(f_{b}) - wp.cross(cm_{b}, wp.spatial_top(f_{b})))")  # fmt: skip
         elif pts:
             emit(f"{I8}p_{b} = p_{b} - (" + " + ".join(f"fc_{i}" for i in pts) + ")")
-            emit(f"{I8}I_{b} = I_{b} + " + " + ".join(f"Kc_{i}" for i in pts))
+            if m.implicit:
+                for i in pts:
+                    emit(f"{I8}Bc_{i}, Dc_{i} = contact_inertia_blocks(cc_{i}, rc_{i})")
+                emit(f"{I8}I_{b} = I_{b} + spatial_from_blocks(" + " + ".join(f"cc_{i}" for i in pts) + ", "
+                     + " + ".join(f"Bc_{i}" for i in pts) + ", " + " + ".join(f"Dc_{i}" for i in pts) + ")")
 
     return S_names
 
@@ -395,6 +426,7 @@ def generate_kernel_source(
 ) -> str:
     """Warp source of the fused control-step kernel for one robot (see the module docstring)."""
     m = _Model(builder, gear, act_offset)
+    m.implicit = bool(implicit)
     nb, nq, nd = m.nb, m.nq, m.nd
     na = len(m.gear)
     L: list[str] = []
@@ -403,7 +435,10 @@ def generate_kernel_source(
     I8 = I4 * 2
 
     emit("import warp as wp")
-    emit("from torchrl_shac.envs.fused import crm, crf, spatial_inertia_at, solve6, ground_contact, joint_passive_force")
+    emit("from torchrl_shac.envs.fused import (")
+    emit("    crm, crf, spatial_inertia_at, solve6, ground_contact, contact_inertia_blocks, spatial_from_blocks,")
+    emit("    joint_passive_force,")
+    emit(")")
     emit("from newton._src.sim.articulation import (")
     emit("    transform_2d_rotational_axes, compute_2d_rotational_dofs,")
     emit("    transform_3d_rotational_axes, compute_3d_rotational_dofs,")
@@ -592,12 +627,16 @@ def _cache_dir() -> str:
 #: CPU builds: LLVM's default inlining at -O1 compiles the Ant kernel in ~13 s instead of ~33 s
 #: (Warp's default -O2 with raised inlining thresholds) and runs it at about the same speed
 CPU_MODULE_OPTIONS = {"optimization_level": 1, "cpu_compiler_flags": "-march=native"}
+#: CUDA builds: NVRTC at -O2 instead of Warp's -O3. Compiling the Ant module to an sm_90 cubin
+#: (``wp.compile_aot_module``, 2-core CPU) took 42 s at -O2 and 172 s at -O3; the Humanoid 130 s
+#: at -O2, and more than 200 s at -O3 on the H100 host (it never finished its first step there)
+CUDA_MODULE_OPTIONS = {"optimization_level": 2}
 
 
-def _load_generated(source: str, tag: str, device: wp.context.Device):
-    if device.is_cpu:
-        source = source.replace("import warp as wp\n", f"import warp as wp\nwp.set_module_options({CPU_MODULE_OPTIONS!r})\n", 1)
-        tag += "_cpu"
+def _load_generated(source: str, tag: str, options: dict):
+    """Import the generated ``source`` (with Warp module ``options``) as a module, writing it to
+    the cache directory once."""
+    source = source.replace("import warp as wp\n", f"import warp as wp\nwp.set_module_options({options!r})\n", 1)
     digest = hashlib.sha1(f"{GENERATOR_VERSION}\n{source}".encode()).hexdigest()[:16]
     name = f"torchrl_shac_fused_{tag}_{digest}"
     if name in sys.modules:
@@ -661,7 +700,9 @@ class FusedArticulatedSim:
         self.body_com = np.asarray(template.body_com, dtype=np.float32).reshape(-1, 3)
         source = generate_kernel_source(template, gear=gear, act_offset=act_offset, implicit=self.implicit_contact)
         self.source = source
-        self._module = _load_generated(source, f"{self.bodies_per_world}b{self.dofs_per_world}d", self.device)
+        tag = f"{self.bodies_per_world}b{self.dofs_per_world}d_{'cpu' if self.device.is_cpu else 'cuda'}"
+        options = CPU_MODULE_OPTIONS if self.device.is_cpu else CUDA_MODULE_OPTIONS
+        self._module = _load_generated(source, tag, options)
         self._kernel = self._module.control_step_kernel
         self._scratch: dict[str, wp.array] = {}
 

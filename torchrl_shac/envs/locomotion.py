@@ -61,7 +61,7 @@ def quat_from_angle_axis(angle: torch.Tensor, axis: torch.Tensor) -> torch.Tenso
 
 
 class LocomotionEnv(WarpEnv):
-    """A floating-base robot from MJCF on Newton Featherstone with dflex-style ground contact.
+    """A floating-base robot from MJCF with dflex-style ground contact (solver: see ``solver`` below).
 
     Subclasses set the class constants below and may override :meth:`_configure_template` (joint
     constants), :meth:`_compute_reward` and :meth:`_compute_terminated`.
