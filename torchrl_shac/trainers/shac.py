@@ -267,14 +267,18 @@ class SHACTrainer(TrainingLoop):
         return metrics
 
     def _fit_critic(self, data: TensorDictBase) -> float:
+        """DiffRL's critic fit: ``critic_iterations`` passes over shuffled minibatches of the
+        window. Only the keys the critic reads are indexed, and the loss is read back once (a
+        host sync per minibatch would stall the GPU queue 64 times per epoch)."""
         cfg = self.config
-        flat = data.reshape(-1)
+        keys = [*self.loss.critic_network.in_keys, self.loss.tensor_keys.value_target]
+        flat = data.select(*keys).reshape(-1)
         n = flat.shape[0]
         size = n // cfg.critic_minibatches
-        last = 0.0
+        total = torch.zeros((), device=self.device)
         for _ in range(cfg.critic_iterations):
             perm = torch.randperm(n, device=self.device)
-            total = 0.0
+            total = torch.zeros((), device=self.device)
             for b in range(cfg.critic_minibatches):
                 batch = flat[perm[b * size:(b + 1) * size]]
                 self.critic_opt.zero_grad(set_to_none=True)
@@ -286,9 +290,8 @@ class SHACTrainer(TrainingLoop):
                 self.dist.average_gradients(self.critic_params)
                 self._clip(self.critic_params)
                 self.critic_opt.step()
-                total += float(loss.detach())
-            last = total / cfg.critic_minibatches
-        return last
+                total = total + loss.detach()
+        return float(total) / cfg.critic_minibatches
 
     def _carry(self, rollout: TensorDictBase) -> None:
         nxt = step_mdp(rollout[..., -1]).detach()
