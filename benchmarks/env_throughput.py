@@ -84,6 +84,22 @@ def measure(fn, env, horizon: int, grad: bool, repeats: int) -> float:
     return env.num_envs * horizon * repeats / (time.perf_counter() - t0)
 
 
+def kernel_times(env, horizon: int) -> dict[str, float]:
+    """GPU time per control step of each Warp kernel (ms) in one raw forward+backward window
+    (``wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)``), largest first."""
+    import warp as wp
+
+    raw_window(env, horizon, True)  # warm
+    _sync(env.device)
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    raw_window(env, horizon, True)
+    results = wp.timing_end()
+    per: dict[str, float] = {}
+    for r in results:
+        per[r.name] = per.get(r.name, 0.0) + r.elapsed / horizon
+    return dict(sorted(per.items(), key=lambda kv: -kv[1])[:8])
+
+
 def device_name(device: torch.device) -> str:
     if device.type == "cuda":
         return torch.cuda.get_device_name(device)
@@ -99,6 +115,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--device", default="cpu")
     p.add_argument("--solvers", nargs="+", default=["fused", "newton"],
                    help="solvers to measure for the locomotion envs (where supported)")
+    p.add_argument("--kernel-times", action="store_true",
+                   help="on CUDA, also record the GPU time per control step of each Warp kernel")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
     device = torch.device(args.device)
@@ -118,6 +136,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             row["raw_fwd"] = measure(raw_window, env, args.horizon, False, args.repeats)
             row["raw_fwd_bwd"] = measure(raw_window, env, args.horizon, True, args.repeats)
             row["wrapper_overhead"] = row["raw_fwd_bwd"] / row["torchrl_fwd_bwd"] - 1.0
+            if args.kernel_times and device.type == "cuda":
+                row["kernel_ms_per_step"] = kernel_times(env, args.horizon)
             rows.append(row)
             print(json.dumps(row), flush=True)
             if args.out:  # incremental: a call that runs out of time keeps what it measured

@@ -20,7 +20,7 @@ case "$what" in
     timeout 300 python benchmarks/first_step_time.py --envs ant humanoid --device cuda:0 2>&1 | grep -v -i warn \
       | tee "$OUT/first_step.jsonl"
     timeout 280 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
-      --repeats 2 --device cuda:0 --out "$OUT/tp_fused.json" 2>&1 | grep -v -i warn | tail -12
+      --repeats 2 --kernel-times --device cuda:0 --out "$OUT/tp_fused.json" 2>&1 | grep -v -i warn | tail -12
     timeout 100 python benchmarks/env_throughput.py --envs ant humanoid --solvers newton --num-envs 64 --repeats 1 \
       --device cuda:0 --out "$OUT/tp_newton.json" 2>&1 | grep -v -i warn | tail -5
     timeout 150 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 4 \
