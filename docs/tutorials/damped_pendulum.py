@@ -73,11 +73,12 @@ class DampedPendulumEnv(WarpEnv):
     def _simulate(self, action, state_in, params, state_out) -> None:
         dt = self.frame_dt / self.substeps
         q, qd = state_in["joint_q"], state_in["joint_qd"]
+        record = state_out["joint_q"].requires_grad  # the call is recorded on a tape
         for i in range(self.substeps):
             last = i == self.substeps - 1
             # every substep writes fresh arrays, so that the tape can replay it backwards
-            q_next = state_out["joint_q"] if last else wp.empty_like(q, requires_grad=q.requires_grad)
-            qd_next = state_out["joint_qd"] if last else wp.empty_like(qd, requires_grad=qd.requires_grad)
+            q_next = state_out["joint_q"] if last else wp.empty_like(q, requires_grad=record)
+            qd_next = state_out["joint_qd"] if last else wp.empty_like(qd, requires_grad=record)
             wp.launch(
                 pendulum_substep,
                 dim=self.num_envs,

@@ -42,8 +42,9 @@ class WarpStepFunction(torch.autograd.Function):
     def forward(ctx: Any, env: WarpEnv, action: torch.Tensor, *tensors: torch.Tensor):
         n_state = len(env.state_keys)
         states, params = tensors[:n_state], tensors[n_state:]
-        record = ctx.needs_input_grad is not None and any(ctx.needs_input_grad[1:])
-        outs = env._simulate_tensors(action, states, params, tape_holder=ctx if record else None)
+        needs = ctx.needs_input_grad[1:] if ctx.needs_input_grad is not None else ()
+        record = any(needs)
+        outs = env._simulate_tensors(action, states, params, tape_holder=ctx if record else None, needs_grad=needs)
         ctx.env = env
         ctx.shapes = [action.shape] + [t.shape for t in tensors]
         return outs

@@ -170,6 +170,11 @@ class WarpEnv(EnvBase):
         entry per world. The call may be recorded on a ``wp.Tape``: write every intermediate to a
         freshly allocated (or per-substep) array, never to an input, and never overwrite an array
         after a recorded kernel has read it. ``state_out`` holds state and auxiliary outputs.
+
+        Recording is signalled by the ``state_out`` arrays having gradient buffers
+        (``requires_grad``); give intermediates gradient buffers exactly then. When recording, the
+        action and the state inputs have gradient buffers too, a physics parameter only if its
+        gradient was asked for.
         """
         raise NotImplementedError
 
@@ -293,16 +298,26 @@ class WarpEnv(EnvBase):
         states: Sequence[torch.Tensor],
         params: Sequence[torch.Tensor],
         tape_holder: object | None = None,
+        needs_grad: Sequence[bool] | None = None,
     ) -> tuple[torch.Tensor, ...]:
-        """Run :meth:`_simulate` on tensors; with ``tape_holder`` record a tape on it."""
+        """Run :meth:`_simulate` on tensors; with ``tape_holder`` record a tape on it.
+
+        ``needs_grad`` (one flag per input: action, states, params) drops the Warp gradient
+        buffers of the physics parameters whose gradients autograd did not ask for (the action
+        and the states get one whenever the call is recorded, see :meth:`_simulate`).
+        """
         record = tape_holder is not None
+        n_in = 1 + len(states) + len(params)
+        flags = [record] * n_in
+        if needs_grad is not None:
+            flags[1 + len(states):] = [record and bool(f) for f in needs_grad[1 + len(states):]]
         dims = {**self._state_dims, **self._aux_dims}
         outs = [torch.empty((self.num_envs, d), dtype=torch.float32, device=self.device) for d in dims.values()]
         # every Warp allocation (grad buffers are zero-filled by a launch) and launch goes on torch's stream
         with self.torch_stream():
-            a_wp = to_warp(action, record)
-            s_in = {k: to_warp(t, record) for k, t in zip(self._state_dims, states)}
-            p_in = {k: to_warp(t, record) for k, t in zip(self._nominal_params, params)}
+            a_wp = to_warp(action, flags[0])
+            s_in = {k: to_warp(t, f) for k, t, f in zip(self._state_dims, states, flags[1:])}
+            p_in = {k: to_warp(t, f) for k, t, f in zip(self._nominal_params, params, flags[1 + len(states):])}
             s_out = {k: wp.from_torch(o.reshape(-1), requires_grad=record) for k, o in zip(dims, outs)}
             if record:
                 tape = wp.Tape()

@@ -121,10 +121,11 @@ class CartpoleSwingUpEnv(WarpEnv):
         n = self.num_envs
         dt = self.frame_dt / self.substeps
         q, qd = state_in["joint_q"], state_in["joint_qd"]
+        record = state_out["joint_q"].requires_grad  # recorded on a tape: intermediates need gradients
         for i in range(self.substeps):
             last = i == self.substeps - 1
-            q_next = state_out["joint_q"] if last else wp.empty_like(q, requires_grad=q.requires_grad)
-            qd_next = state_out["joint_qd"] if last else wp.empty_like(qd, requires_grad=qd.requires_grad)
+            q_next = state_out["joint_q"] if last else wp.empty_like(q, requires_grad=record)
+            qd_next = state_out["joint_qd"] if last else wp.empty_like(qd, requires_grad=record)
             wp.launch(
                 _cartpole_substep,
                 dim=n,

@@ -171,7 +171,7 @@ class LocomotionEnv(WarpEnv):
             params,
             state_out["joint_q"],
             state_out["joint_qd"],
-            record=bool(action.requires_grad),
+            record=bool(state_out["joint_q"].requires_grad),
         )
 
     def _sample_initial_state(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
