@@ -32,7 +32,7 @@ case "$what" in
         --time-limit-s "${2:-400}" --progress-bar false > runs/ant_fused_shac_s$s.log 2>&1 &
     done
     wait
-    tar czf "$OUT/ant_fused_runs.tar.gz" --exclude='*.pt' runs/ant_fused_* ;;
+    tar czf "$OUT/ant_fused_runs.tar.gz" --exclude='last.pt' runs/ant_fused_* ;;  # keeps best_policy.pt (small)
   throughput)
     for e in ant humanoid cartpole_swingup hopper cheetah; do
       timeout 150 python benchmarks/env_throughput.py --envs "$e" --num-envs 64 256 1024 4096 --repeats 2 \
