@@ -95,7 +95,7 @@ suppress_warnings = ["myst.header", "ref.python"]
 
 # ------------------------------------------------------------------ generated parts
 #: Pages of the user guide, tutorials and API: not "project notes".
-_OWN_TOP_LEVEL = {"index", "installation", "quickstart", "concepts", "gymnasium"}
+_OWN_TOP_LEVEL = {"index", "installation", "quickstart", "concepts", "solvers", "gymnasium"}
 
 
 def _project_notes() -> list[str]:
