@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 
+import newton
 import pytest
 import torch
 import warp as wp
@@ -43,11 +44,13 @@ def _pair(env, implicit: bool):
     template = copy.deepcopy(env.sim.template)
     template.joint_armature = [0.0] * 6 + list(template.joint_armature[6:])
     kw = dict(num_envs=env.num_envs, device="cpu", substeps=1, frame_dt=env.sim.dt, gear=env.gear,
-              implicit_contact=implicit)  # fmt: skip
+              act_offset=env.sim.act_offset, implicit_contact=implicit)  # fmt: skip
     return ArticulatedSim(template, **kw), FusedArticulatedSim(template, **kw)
 
 
-@pytest.mark.parametrize("name, implicit", [("ant", True), ("ant", False), ("humanoid", True)])
+@pytest.mark.parametrize(
+    "name, implicit", [("ant", True), ("ant", False), ("humanoid", True), ("hopper", True), ("cheetah", True)]
+)
 def test_same_equations_as_newton_per_substep(name, implicit):
     env = make_test_env(name, num_envs=4)
     td = env.reset()  # stochastic init: feet on or near the ground, random joint angles and rates
@@ -123,14 +126,16 @@ def test_gradients_reach_every_input():
 def test_solver_argument_is_validated():
     with pytest.raises(ValueError, match="solver='bogus'"):
         make_env("ant", num_envs=1, solver="bogus")
-    with pytest.raises(ValueError, match=r"supports \['newton'\]"):
-        make_env("hopper", num_envs=1, solver="fused")
+    with pytest.raises(ValueError, match="solver='featherstone'"):
+        make_env("hopper", num_envs=1, solver="featherstone")
 
 
 def test_unsupported_topology_is_refused():
-    hopper = make_test_env("hopper", num_envs=1)  # planar D6 root: not a FREE root
-    with pytest.raises(NotImplementedError, match="FREE root"):
-        generate_kernel_source(hopper.sim.template, gear=hopper.gear)
+    b = newton.ModelBuilder()
+    root, child = b.add_link(mass=1.0), b.add_link(mass=1.0)
+    b.add_articulation([b.add_joint_free(root), b.add_joint_ball(parent=root, child=child)])
+    with pytest.raises(NotImplementedError, match="joint 1: type BALL"):
+        generate_kernel_source(b, gear=[1.0, 1.0, 1.0])
 
 
 def test_generated_source_is_deterministic_and_cached(tmp_path, monkeypatch):

@@ -1,4 +1,4 @@
-"""DiffRL's (half) Cheetah on Newton Featherstone with dflex-style ground contact (z-up, planar)."""
+"""DiffRL's (half) Cheetah with dflex-style ground contact (z-up, planar)."""
 
 from __future__ import annotations
 

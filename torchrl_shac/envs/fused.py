@@ -1,7 +1,8 @@
 """A fused, differentiable articulated-body solver: one Warp kernel per control step.
 
-:class:`FusedArticulatedSim` steps ``num_envs`` copies of one floating-base tree (built with
-Newton's MJCF importer) with **one thread per world** and **one kernel launch per control step**
+:class:`FusedArticulatedSim` steps ``num_envs`` copies of one tree (built with Newton's MJCF
+importer; a FREE root like Ant's and Humanoid's, or a root jointed to the world like the planar
+robots' x, z, pitch) with **one thread per world** and **one kernel launch per control step**
 (all substeps in the kernel, forward and adjoint). Newton's generic Featherstone path launches
 about seven kernels per substep, each one thread per articulation walking its bodies through
 global memory, so at 64 worlds a control step is a long chain of latency-bound launches (871
@@ -12,9 +13,9 @@ kernel generated for that robot, so the whole substep runs in registers:
 1. forward kinematics, body twists and the velocity-product accelerations (root to leaves);
 2. dflex's penalty ground contact at every contact sphere (per-world ``ke, kd, kf, mu``);
 3. the articulated-body algorithm (ABA, Featherstone 2008, ch. 7) in world-aligned coordinates
-   with the origin at the root's centre of mass, which solves ``(H + dt C) qdd = tau`` in
+   with the origin at the root body's centre of mass, which solves ``(H + dt C) qdd = tau`` in
    ``O(bodies)`` without forming ``H``;
-4. semi-implicit Euler, the root integrated at its centre of mass like Newton's FREE joint.
+4. semi-implicit Euler, a FREE root integrated at its centre of mass like Newton's FREE joint.
 
 The generalized coordinates are Newton's public ones (``joint_q``: root position, xyzw
 quaternion, joint angles; ``joint_qd``: root COM velocity and angular velocity in the world
@@ -64,7 +65,7 @@ from torchrl_shac.envs.articulation import contact_points_from_shapes
 
 __all__ = ["FusedArticulatedSim", "generate_kernel_source"]
 
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 
 
 # ---------------------------------------------------------------------------------------------
@@ -292,31 +293,38 @@ class _Model:
         self.nd = b.joint_dof_count
         if list(b.joint_child) != list(range(self.nb)):
             raise NotImplementedError("expects joint i to be the inbound joint of body i")
-        if int(b.joint_type[0]) != int(JT.FREE) or int(b.joint_parent[0]) != -1:
-            raise NotImplementedError("expects a FREE root joint on body 0")
+        if int(b.joint_parent[0]) != -1:
+            raise NotImplementedError("expects the root joint (joint 0, attached to the world) on body 0")
         self.parent = [int(p) for p in b.joint_parent]
         if any(self.parent[i] >= i for i in range(1, self.nb)):
             raise NotImplementedError("expects parents to precede their children")
         self.q_start = [int(x) for x in b.joint_q_start]
         self.qd_start = [int(x) for x in b.joint_qd_start]
-        self.kind: list[tuple[str, int]] = []
+        #: per joint: ("free", 3, 3) for a FREE root, else ("joint", lin, ang): ``lin`` prismatic
+        #: then ``ang`` rotational axes (REVOLUTE = (0, 1), PRISMATIC = (1, 0), D6 as imported)
+        self.kind: list[tuple[str, int, int]] = []
         for j in range(b.joint_count):
             t = int(b.joint_type[j])
             lin, ang = (int(x) for x in b.joint_dof_dim[j])
-            if j == 0:
-                self.kind.append(("free", 6))
-            elif t == int(JT.REVOLUTE):
-                self.kind.append(("revolute", 1))
-            elif t == int(JT.D6) and lin == 0 and ang in (1, 2, 3):
-                self.kind.append((f"d6_{ang}", ang))
+            if j == 0 and t == int(JT.FREE):
+                self.kind.append(("free", 3, 3))
+            elif t in (int(JT.REVOLUTE), int(JT.PRISMATIC)) or (t == int(JT.D6) and 1 <= lin + ang <= 3):
+                if lin > 0 and j > 0:
+                    raise NotImplementedError(f"joint {j}: prismatic axes are only supported on the root joint")
+                self.kind.append(("joint", lin, ang))
             else:
-                raise NotImplementedError(f"joint {j}: type {JT(t).name} with dof dims {(lin, ang)} is not supported")
+                raise NotImplementedError(
+                    f"joint {j}: type {JT(t).name} with dof dims {(lin, ang)} is not supported (expected a FREE "
+                    "or world-attached root, then REVOLUTE or D6 joints with 1-3 rotational axes)"
+                )
+        self.floating = self.kind[0][0] == "free"
         self.axis = np.asarray(b.joint_axis, dtype=np.float64).reshape(-1, 3)
         self.X_p = [np.asarray(x, dtype=np.float64) for x in b.joint_X_p]
         self.X_c_inv = [_transform_inverse(x) for x in b.joint_X_c]
         root_xc = np.asarray(b.joint_X_c[0], dtype=np.float64)
-        if not np.allclose(root_xc, [0, 0, 0, 0, 0, 0, 1]) or not np.allclose(self.X_p[0], [0, 0, 0, 0, 0, 0, 1]):
-            raise NotImplementedError("expects identity joint frames on the FREE root")
+        identity = [0, 0, 0, 0, 0, 0, 1]
+        if self.floating and (not np.allclose(root_xc, identity) or not np.allclose(self.X_p[0], identity)):
+            raise NotImplementedError("expects identity joint frames on a FREE root")
         self.mass = np.asarray(b.body_mass, dtype=np.float64)
         self.com = np.asarray(b.body_com, dtype=np.float64).reshape(-1, 3)
         self.inertia = np.asarray(b.body_inertia, dtype=np.float64).reshape(-1, 3, 3)
@@ -340,56 +348,78 @@ def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool) -> dict[int, l
     """Pass 1: forward kinematics, twists, bias accelerations and contacts, root to leaves; with
     ``dynamics`` also the body inertias and bias forces (``I_b``, ``p_b``), else the contact
     wrenches about each body's COM (written to ``wrench``)."""
-    emit(f"{I8}# root: origin of the solve frame at its COM, twist (v_com, w)")
-    emit(f"{I8}X_0 = wp.transform(wp.vec3(q_0, q_1, q_2), wp.quat(q_3, q_4, q_5, q_6))")
-    emit(f"{I8}o = wp.transform_point(X_0, {_vec3(m.com[0])})")
-    emit(f"{I8}v_0 = wp.spatial_vector(wp.vec3(qd_0, qd_1, qd_2), wp.vec3(qd_3, qd_4, qd_5))")
-    emit(f"{I8}ab_0 = wp.spatial_vector()")
     S_names: dict[int, list[str]] = {}  # body -> motion subspace column names
+    if m.floating:
+        emit(f"{I8}# FREE root: origin of the solve frame at its COM, twist (v_com, w)")
+        emit(f"{I8}X_0 = wp.transform(wp.vec3(q_0, q_1, q_2), wp.quat(q_3, q_4, q_5, q_6))")
+        emit(f"{I8}o = wp.transform_point(X_0, {_vec3(m.com[0])})")
+        emit(f"{I8}v_0 = wp.spatial_vector(wp.vec3(qd_0, qd_1, qd_2), wp.vec3(qd_3, qd_4, qd_5))")
+        emit(f"{I8}ab_0 = wp.spatial_vector()")
     for b in range(m.nb):
-        kind, k = m.kind[b]
-        if b > 0:
-            p = m.parent[b]
-            qs, ds = m.q_start[b], m.qd_start[b]
-            emit(f"{I8}# body {b} ({kind}, parent {p})")
-            emit(f"{I8}Xj_{b} = wp.transform_multiply(X_{p}, {_transform(m.X_p[b])})")
-            emit(f"{I8}Rj_{b} = wp.transform_get_rotation(Xj_{b})")
-            emit(f"{I8}r_{b} = wp.transform_get_translation(Xj_{b}) - o")
-            ax = [m.axis[ds + i] for i in range(k)]
-            if kind == "revolute" or kind == "d6_1":
-                emit(f"{I8}rot_{b} = wp.quat_from_axis_angle({_vec3(ax[0])}, q_{qs})")
-                emit(f"{I8}a_{b}_0 = wp.quat_rotate(Rj_{b}, {_vec3(ax[0])})")
-                emit(f"{I8}capp_{b} = wp.spatial_vector()")
-            elif kind == "d6_2":
-                emit(f"{I8}rot_{b}, _unused_{b} = compute_2d_rotational_dofs({_vec3(ax[0])}, {_vec3(ax[1])}, "
-                     f"q_{qs}, q_{qs + 1}, 0.0, 0.0)")  # fmt: skip
-                emit(f"{I8}l_{b}_0, l_{b}_1 = transform_2d_rotational_axes({_vec3(ax[0])}, {_vec3(ax[1])}, q_{qs})")
-                for i in range(2):
-                    emit(f"{I8}a_{b}_{i} = wp.quat_rotate(Rj_{b}, l_{b}_{i})")
-                emit(f"{I8}cw_{b} = wp.cross(a_{b}_0, a_{b}_1) * (qd_{ds} * qd_{ds + 1})")
-                emit(f"{I8}capp_{b} = wp.spatial_vector(wp.cross(r_{b}, cw_{b}), cw_{b})")
-            else:  # d6_3
-                emit(f"{I8}rot_{b}, _unused_{b} = compute_3d_rotational_dofs({_vec3(ax[0])}, {_vec3(ax[1])}, "
-                     f"{_vec3(ax[2])}, q_{qs}, q_{qs + 1}, q_{qs + 2}, 0.0, 0.0, 0.0)")  # fmt: skip
-                emit(f"{I8}l_{b}_0, l_{b}_1, l_{b}_2 = transform_3d_rotational_axes({_vec3(ax[0])}, {_vec3(ax[1])}, "
-                     f"{_vec3(ax[2])}, q_{qs}, q_{qs + 1})")  # fmt: skip
-                for i in range(3):
-                    emit(f"{I8}a_{b}_{i} = wp.quat_rotate(Rj_{b}, l_{b}_{i})")
-                emit(f"{I8}cw_{b} = (wp.cross(a_{b}_0, a_{b}_1) * (qd_{ds} * qd_{ds + 1}) "
-                     f"+ wp.cross(a_{b}_0, a_{b}_2) * (qd_{ds} * qd_{ds + 2}) "
-                     f"+ wp.cross(a_{b}_1, a_{b}_2) * (qd_{ds + 1} * qd_{ds + 2}))")  # fmt: skip
-                emit(f"{I8}capp_{b} = wp.spatial_vector(wp.cross(r_{b}, cw_{b}), cw_{b})")
-            S_names[b] = []
-            for i in range(k):
-                emit(f"{I8}S_{b}_{i} = wp.spatial_vector(wp.cross(r_{b}, a_{b}_{i}), a_{b}_{i})")
-                S_names[b].append(f"S_{b}_{i}")
-            emit(f"{I8}X_{b} = wp.transform_multiply(wp.transform_multiply(Xj_{b}, wp.transform(wp.vec3(), rot_{b})), "
-                 f"{_transform(m.X_c_inv[b])})")  # fmt: skip
-            vj = " + ".join(f"S_{b}_{i} * qd_{ds + i}" for i in range(k))
-            emit(f"{I8}vj_{b} = {vj}")
-            emit(f"{I8}v_{b} = v_{p} + vj_{b}")
-            emit(f"{I8}c_{b} = crm(v_{b}, vj_{b}) + capp_{b}")
-            emit(f"{I8}ab_{b} = ab_{p} + c_{b}")
+        kind, lin, ang = m.kind[b]
+        if kind == "free":
+            continue
+        k = lin + ang
+        p = m.parent[b]
+        qs, ds = m.q_start[b], m.qd_start[b]
+        ax = [m.axis[ds + i] for i in range(k)]
+        ql = [f"q_{qs + i}" for i in range(k)]
+        qdl = [f"qd_{ds + i}" for i in range(k)]
+        emit(f"{I8}# body {b} (joint with {lin} prismatic and {ang} rotational axes, parent {p})")
+        # forward kinematics
+        parent_X = f"X_{p}" if p >= 0 else None
+        emit(f"{I8}Xj_{b} = " + (f"wp.transform_multiply({parent_X}, {_transform(m.X_p[b])})" if parent_X
+                                  else _transform(m.X_p[b])))  # fmt: skip
+        emit(f"{I8}Rj_{b} = wp.transform_get_rotation(Xj_{b})")
+        if lin:
+            emit(f"{I8}pos_{b} = " + " + ".join(f"{_vec3(ax[i])} * {ql[i]}" for i in range(lin)))
+        else:
+            emit(f"{I8}pos_{b} = wp.vec3()")
+        axa, qa, qda = ax[lin:], ql[lin:], qdl[lin:]
+        if ang == 0:
+            emit(f"{I8}rot_{b} = wp.quat_identity()")
+        elif ang == 1:
+            emit(f"{I8}rot_{b} = wp.quat_from_axis_angle({_vec3(axa[0])}, {qa[0]})")
+            emit(f"{I8}l_{b}_0 = {_vec3(axa[0])}")
+        elif ang == 2:
+            emit(f"{I8}rot_{b}, _unused_{b} = compute_2d_rotational_dofs({_vec3(axa[0])}, {_vec3(axa[1])}, "
+                 f"{qa[0]}, {qa[1]}, 0.0, 0.0)")  # fmt: skip
+            emit(f"{I8}l_{b}_0, l_{b}_1 = transform_2d_rotational_axes({_vec3(axa[0])}, {_vec3(axa[1])}, {qa[0]})")
+        else:
+            emit(f"{I8}rot_{b}, _unused_{b} = compute_3d_rotational_dofs({_vec3(axa[0])}, {_vec3(axa[1])}, "
+                 f"{_vec3(axa[2])}, {qa[0]}, {qa[1]}, {qa[2]}, 0.0, 0.0, 0.0)")  # fmt: skip
+            emit(f"{I8}l_{b}_0, l_{b}_1, l_{b}_2 = transform_3d_rotational_axes({_vec3(axa[0])}, {_vec3(axa[1])}, "
+                 f"{_vec3(axa[2])}, {qa[0]}, {qa[1]})")  # fmt: skip
+        emit(f"{I8}X_{b} = wp.transform_multiply(wp.transform_multiply(Xj_{b}, wp.transform(pos_{b}, rot_{b})), "
+             f"{_transform(m.X_c_inv[b])})")  # fmt: skip
+        if b == 0:  # world-attached root: the solve frame's origin at the root body's COM
+            emit(f"{I8}o = wp.transform_point(X_0, {_vec3(m.com[0])})")
+        # motion subspace (world axes, about the solve origin) and velocity-product terms
+        emit(f"{I8}ra_{b} = wp.transform_get_translation(Xj_{b}) + wp.quat_rotate(Rj_{b}, pos_{b}) - o")
+        S_names[b] = []
+        for i in range(lin):
+            emit(f"{I8}S_{b}_{i} = wp.spatial_vector(wp.quat_rotate(Rj_{b}, {_vec3(ax[i])}), wp.vec3())")
+            S_names[b].append(f"S_{b}_{i}")
+        for i in range(ang):
+            emit(f"{I8}a_{b}_{i} = wp.quat_rotate(Rj_{b}, l_{b}_{i})")
+            emit(f"{I8}S_{b}_{lin + i} = wp.spatial_vector(wp.cross(ra_{b}, a_{b}_{i}), a_{b}_{i})")
+            S_names[b].append(f"S_{b}_{lin + i}")
+        # apparent derivative of S (Newton's jcalc_motion): angular axes moved by the preceding
+        # angular dofs and carried by the prismatic ones
+        capp_ang = [f"wp.cross(a_{b}_{i}, a_{b}_{j}) * ({qda[i]} * {qda[j]})" for i in range(ang) for j in range(i + 1, ang)]
+        emit(f"{I8}cw_{b} = " + (" + ".join(capp_ang) if capp_ang else "wp.vec3()"))
+        if lin and ang:
+            v_lin = " + ".join(f"wp.quat_rotate(Rj_{b}, {_vec3(ax[i])}) * {ql_d}" for i, ql_d in enumerate(qdl[:lin]))
+            w_ang = " + ".join(f"a_{b}_{i} * {qda[i]}" for i in range(ang))
+            emit(f"{I8}capp_{b} = wp.spatial_vector(wp.cross({v_lin}, {w_ang}) + wp.cross(ra_{b}, cw_{b}), cw_{b})")
+        else:
+            emit(f"{I8}capp_{b} = wp.spatial_vector(wp.cross(ra_{b}, cw_{b}), cw_{b})")
+        vj = " + ".join(f"S_{b}_{i} * {qdl[i]}" for i in range(k))
+        emit(f"{I8}vj_{b} = {vj}")
+        emit(f"{I8}v_{b} = " + (f"v_{p} + vj_{b}" if p >= 0 else f"vj_{b}"))
+        emit(f"{I8}c_{b} = crm(v_{b}, vj_{b}) + capp_{b}")
+        emit(f"{I8}ab_{b} = " + (f"ab_{p} + c_{b}" if p >= 0 else f"c_{b}"))
+    for b in range(m.nb):
         if not dynamics:
             emit(f"{I8}cm_{b} = wp.transform_point(X_{b}, {_vec3(m.com[b])}) - o")
         else:
@@ -489,12 +519,13 @@ def generate_kernel_source(
 
     S_names = _emit_kinematics(m, emit, I8, dynamics=True)
 
+    jointed = [b for b in range(nb) if m.kind[b][0] != "free"]  # bodies whose joint ABA eliminates
     # ---- joint forces
     emit(f"{I8}# generalized forces of the joints")
-    for b in range(1, nb):
-        kind, k = m.kind[b]
+    for b in jointed:
+        _, lin, ang = m.kind[b]
         qs, ds = m.q_start[b], m.qd_start[b]
-        for i in range(k):
+        for i in range(lin + ang):
             d, c = ds + i, qs + i
             terms = [
                 f"joint_passive_force(q_{c}, qd_{d}, {_f(m.lower[d])}, {_f(m.upper[d])}, {_f(m.limit_ke[d])}, "
@@ -515,9 +546,10 @@ def generate_kernel_source(
         else:
             emit(f"{I8}IA_{b} = I_{b}")
             emit(f"{I8}pA_{b} = p_{b}")
-        if b == 0:
-            break
-        kind, k = m.kind[b]
+        if m.kind[b][0] == "free":
+            continue
+        _, lin, ang = m.kind[b]
+        k = lin + ang
         ds = m.qd_start[b]
         S = S_names[b]
         for i in range(k):
@@ -527,10 +559,7 @@ def generate_kernel_source(
         if k == 1:
             emit(f"{I8}Dinv_{b} = 1.0 / (wp.dot({S[0]}, U_{b}_0) + {diag[0]})")
             emit(f"{I8}V_{b}_0 = U_{b}_0 * Dinv_{b}")
-            emit(f"{I8}Ia_{b} = IA_{b} - wp.outer(U_{b}_0, V_{b}_0)")
-            emit(f"{I8}pa_{b} = pA_{b} + Ia_{b} @ c_{b} + V_{b}_0 * u_{b}_0")
         else:
-            mt = f"wp.mat{k}{k}" if k in (2, 3) else None
             entries = []
             for r in range(k):
                 for c in range(k):
@@ -538,22 +567,27 @@ def generate_kernel_source(
                     if r == c:
                         e += f" + {diag[r]}"
                     entries.append(e)
-            emit(f"{I8}Dinv_{b} = wp.inverse({mt}({', '.join(entries)}))")
+            emit(f"{I8}Dinv_{b} = wp.inverse(wp.mat{k}{k}({', '.join(entries)}))")
             for r in range(k):
                 emit(f"{I8}V_{b}_{r} = " + " + ".join(f"U_{b}_{c} * Dinv_{b}[{r}, {c}]" for c in range(k)))
-            emit(f"{I8}Ia_{b} = IA_{b} - (" + " + ".join(f"wp.outer(U_{b}_{r}, V_{b}_{r})" for r in range(k)) + ")")
-            emit(f"{I8}pa_{b} = pA_{b} + Ia_{b} @ c_{b} + " + " + ".join(f"V_{b}_{r} * u_{b}_{r}" for r in range(k)))
+        if b == 0:
+            break  # a world-attached root: nothing to pass on
+        emit(f"{I8}Ia_{b} = IA_{b} - (" + " + ".join(f"wp.outer(U_{b}_{r}, V_{b}_{r})" for r in range(k)) + ")")
+        emit(f"{I8}pa_{b} = pA_{b} + Ia_{b} @ c_{b} + " + " + ".join(f"V_{b}_{r} * u_{b}_{r}" for r in range(k)))
 
     # ---- pass 3: accelerations, root to leaves
     emit(f"{I8}# accelerations, root to leaves")
-    arm0 = [_f(m.armature[i]) for i in range(6)]
-    emit(f"{I8}D_0 = IA_0 + wp.spatial_matrix({', '.join(arm0[r] if r == c else '0.0' for r in range(6) for c in range(6))})")
-    emit(f"{I8}acc_0 = solve6(D_0, -pA_0)")
-    for b in range(1, nb):
-        kind, k = m.kind[b]
+    if m.floating:
+        arm0 = [_f(m.armature[i]) for i in range(6)]
+        emit(f"{I8}D_0 = IA_0 + wp.spatial_matrix("
+             f"{', '.join(arm0[r] if r == c else '0.0' for r in range(6) for c in range(6))})")  # fmt: skip
+        emit(f"{I8}acc_0 = solve6(D_0, -pA_0)")
+    for b in jointed:
+        _, lin, ang = m.kind[b]
+        k = lin + ang
         ds = m.qd_start[b]
         p = m.parent[b]
-        emit(f"{I8}ap_{b} = acc_{p} + c_{b}")
+        emit(f"{I8}ap_{b} = " + (f"acc_{p} + c_{b}" if p >= 0 else f"c_{b}"))  # the world does not accelerate
         if k == 1:
             emit(f"{I8}qdd_{ds} = Dinv_{b} * (u_{b}_0 - wp.dot(U_{b}_0, ap_{b}))")
         else:
@@ -564,20 +598,25 @@ def generate_kernel_source(
         emit(f"{I8}acc_{b} = ap_{b} + " + " + ".join(f"{S_names[b][r]} * qdd_{ds + r}" for r in range(k)))
 
     # ---- integration
-    emit(f"{I8}# semi-implicit Euler; the root at its COM (Newton's FREE joint)")
-    emit(f"{I8}w0 = wp.vec3(qd_3, qd_4, qd_5)")
-    emit(f"{I8}vc0 = wp.vec3(qd_0, qd_1, qd_2)")
-    emit(f"{I8}w_new = w0 + wp.spatial_bottom(acc_0) * dt")
-    emit(f"{I8}vc_new = vc0 + (wp.spatial_top(acc_0) + wp.cross(w0, vc0)) * dt")
-    emit(f"{I8}r0 = wp.quat(q_3, q_4, q_5, q_6)")
-    emit(f"{I8}r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))")
-    emit(f"{I8}x_new = o + vc_new * dt - wp.quat_rotate(r_new, {_vec3(m.com[0])})")
-    outs_q = ["x_new[0]", "x_new[1]", "x_new[2]", "r_new[0]", "r_new[1]", "r_new[2]", "r_new[3]"]
-    outs_qd = ["vc_new[0]", "vc_new[1]", "vc_new[2]", "w_new[0]", "w_new[1]", "w_new[2]"]
-    for b in range(1, nb):
-        kind, k = m.kind[b]
+    outs_q: list[str] = []
+    outs_qd: list[str] = []
+    if m.floating:
+        emit(f"{I8}# semi-implicit Euler; the FREE root at its COM (Newton's FREE joint)")
+        emit(f"{I8}w0 = wp.vec3(qd_3, qd_4, qd_5)")
+        emit(f"{I8}vc0 = wp.vec3(qd_0, qd_1, qd_2)")
+        emit(f"{I8}w_new = w0 + wp.spatial_bottom(acc_0) * dt")
+        emit(f"{I8}vc_new = vc0 + (wp.spatial_top(acc_0) + wp.cross(w0, vc0)) * dt")
+        emit(f"{I8}r0 = wp.quat(q_3, q_4, q_5, q_6)")
+        emit(f"{I8}r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))")
+        emit(f"{I8}x_new = o + vc_new * dt - wp.quat_rotate(r_new, {_vec3(m.com[0])})")
+        outs_q += ["x_new[0]", "x_new[1]", "x_new[2]", "r_new[0]", "r_new[1]", "r_new[2]", "r_new[3]"]
+        outs_qd += ["vc_new[0]", "vc_new[1]", "vc_new[2]", "w_new[0]", "w_new[1]", "w_new[2]"]
+    else:
+        emit(f"{I8}# semi-implicit Euler")
+    for b in jointed:
+        _, lin, ang = m.kind[b]
         qs, ds = m.q_start[b], m.qd_start[b]
-        for i in range(k):
+        for i in range(lin + ang):
             emit(f"{I8}qdn_{ds + i} = qd_{ds + i} + qdd_{ds + i} * dt")
             emit(f"{I8}qn_{qs + i} = q_{qs + i} + qdn_{ds + i} * dt")
             outs_q.append(f"qn_{qs + i}")
@@ -655,7 +694,7 @@ def _load_generated(source: str, tag: str, options: dict):
 
 
 class FusedArticulatedSim:
-    """``num_envs`` copies of one floating-base robot, one fused Warp kernel per control step.
+    """``num_envs`` copies of one robot (floating or world-attached root), one fused Warp kernel per control step.
 
     The drop-in alternative to :class:`~torchrl_shac.envs.articulation.ArticulatedSim` (same
     constructor arguments and :meth:`simulate` contract); see the module docstring for the
@@ -669,7 +708,7 @@ class FusedArticulatedSim:
         substeps: substeps per control step.
         frame_dt: control step length.
         gear: per-actuated-dof torque scale (times the per-world ``action_strength``).
-        act_offset: first actuated dof in a world (6 after the free root).
+        act_offset: first actuated dof in a world (6 after a FREE root, 3 after the planar root).
         implicit_contact: backward-Euler contact dampers, sticking friction and joint damping
             (default), else dflex's explicit update.
     """
@@ -697,6 +736,7 @@ class FusedArticulatedSim:
         self.coords_per_world = template.joint_coord_count
         self.dofs_per_world = template.joint_dof_count
         self.act_dim = len(gear)
+        self.act_offset = int(act_offset)
         self.body_com = np.asarray(template.body_com, dtype=np.float32).reshape(-1, 3)
         source = generate_kernel_source(template, gear=gear, act_offset=act_offset, implicit=self.implicit_contact)
         self.source = source

@@ -1,4 +1,4 @@
-"""DiffRL's Hopper on Newton Featherstone with dflex-style ground contact (z-up, planar)."""
+"""DiffRL's Hopper with dflex-style ground contact (z-up, planar)."""
 
 from __future__ import annotations
 

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from torchrl_shac.envs.articulation import ArticulatedSim
+from torchrl_shac.envs.fused import FusedArticulatedSim
 from torchrl_shac.envs.locomotion import LocomotionEnv
 
 __all__ = ["PlanarLocomotionEnv", "gymnasium_asset", "load_mjcf_string"]
@@ -57,7 +58,7 @@ def _replace_once(xml: str, old: str, new: str) -> str:
 
 
 class PlanarLocomotionEnv(LocomotionEnv):
-    """A planar robot (D6 root: x, z, pitch) from MJCF on Newton Featherstone with dflex contact.
+    """A planar robot (D6 root: x, z, pitch) from MJCF with dflex contact (``solver``: see LocomotionEnv).
 
     Subclasses set the class constants, :meth:`_asset_xml` (the patched MJCF text) and
     :meth:`_compute_reward`; :meth:`_configure_template` sets the joint constants the way DiffRL's
@@ -67,8 +68,8 @@ class PlanarLocomotionEnv(LocomotionEnv):
     ``contact_mu`` are per world (``("params", name)``) and receive gradients.
     """
 
-    #: the fused solver expects a FREE root; the planar root is a D6 (x, z, pitch) joint
-    solvers = ("newton",)
+    #: both solvers; the fused one eliminates the world-attached D6 root like any other joint
+    solvers = ("fused", "newton")
     #: start pose: root (x, z, pitch) and joint angles, in generalized coordinates
     start_root: Sequence[float] = (0.0, 0.0, 0.0)
     #: root position of the asset's torso (world frame) at ``joint_q = 0``
@@ -125,7 +126,8 @@ class PlanarLocomotionEnv(LocomotionEnv):
         # dflex reads the damping attribute of each joint only (MuJoCo class defaults are ignored)
         self._file_damping = self._damping_from_xml(xml, template.joint_dof_count)
         self._configure_template(template)
-        self.sim = ArticulatedSim(
+        sim_cls = FusedArticulatedSim if self.solver == "fused" else ArticulatedSim
+        self.sim = sim_cls(
             template,
             num_envs=self.num_envs,
             device=self.wp_device,
