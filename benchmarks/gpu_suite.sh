@@ -52,7 +52,7 @@ case "$what" in
         --time-limit-s "$secs" --progress-bar false > runs/${env}_ppo_s$s.log 2>&1 &
     done
     wait
-    tar czf "$OUT/${env}_runs.tar.gz" --exclude='*.pt' runs/${env}_* ;;
+    tar czf "$OUT/${env}_runs.tar.gz" --exclude='last.pt' runs/${env}_* ;;
   study)
     env=${2:-ant}
     p() { ls runs/${env}_$1_s*/checkpoints/best_policy.pt | paste -sd, -; }
