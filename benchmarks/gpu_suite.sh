@@ -9,6 +9,8 @@
 #   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM
 #   bash benchmarks/gpu_suite.sh train ant 480   # issue 4/6: 3 seeds x {SHAC, SHAC-ASAM, PPO}, time-limited
 #   bash benchmarks/gpu_suite.sh study ant    # issue 6: sweeps + report on the trained policies
+# Optional, to skip NVRTC on the device: `python benchmarks/precompile_cuda.py --envs ant humanoid hopper
+# cheetah --cache .warp-cache` here, carry .warp-cache with p1, and `export WARP_CACHE_PATH=$PWD/.warp-cache`.
 # Results go to $OUT (what the device tool brings back); runs/ is git-ignored, so it survives
 # between calls while the machine is warm and `train` resumes where it stopped.
 set -uo pipefail

@@ -693,6 +693,19 @@ def _load_generated(source: str, tag: str, options: dict):
     return module
 
 
+def kernel_module(source: str, *, cpu: bool):
+    """The Python module (a Warp module) of a generated source, for CPU or for CUDA builds.
+
+    ``benchmarks/precompile_cuda.py`` uses it to compile the CUDA module ahead of time into a
+    Warp kernel cache that a GPU machine can then load without compiling.
+    """
+    head = source.split("\n", 20)
+    nb = next(int(x.split("=")[1]) for x in head if x.startswith("NB = "))
+    nd = next(int(x.split("=")[1]) for x in head if x.startswith("ND = "))
+    tag = f"{nb}b{nd}d_{'cpu' if cpu else 'cuda'}"
+    return _load_generated(source, tag, CPU_MODULE_OPTIONS if cpu else CUDA_MODULE_OPTIONS)
+
+
 class FusedArticulatedSim:
     """``num_envs`` copies of one robot (floating or world-attached root), one fused Warp kernel per control step.
 
@@ -738,11 +751,8 @@ class FusedArticulatedSim:
         self.act_dim = len(gear)
         self.act_offset = int(act_offset)
         self.body_com = np.asarray(template.body_com, dtype=np.float32).reshape(-1, 3)
-        source = generate_kernel_source(template, gear=gear, act_offset=act_offset, implicit=self.implicit_contact)
-        self.source = source
-        tag = f"{self.bodies_per_world}b{self.dofs_per_world}d_{'cpu' if self.device.is_cpu else 'cuda'}"
-        options = CPU_MODULE_OPTIONS if self.device.is_cpu else CUDA_MODULE_OPTIONS
-        self._module = _load_generated(source, tag, options)
+        self.source = generate_kernel_source(template, gear=gear, act_offset=act_offset, implicit=self.implicit_contact)
+        self._module = kernel_module(self.source, cpu=self.device.is_cpu)
         self._kernel = self._module.control_step_kernel
         self._scratch: dict[str, wp.array] = {}
 
