@@ -17,8 +17,7 @@ import time
 
 import warp as wp
 
-from torchrl_shac.envs import make_env
-from torchrl_shac.envs import fused
+from torchrl_shac.envs import fused, make_env
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

@@ -144,10 +144,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 _write(args.out, device, rows)
     meta = _meta(device)
     print(f"\nDevice: {meta['device']}, {meta['date']}, torch {meta['torch']}, window {args.horizon} steps\n")
-    print("| env | solver | num_envs | TorchRL fwd | TorchRL fwd+bwd | raw fwd | raw fwd+bwd | wrapper overhead (fwd+bwd) |")
+    print("| env | solver | num_envs | TorchRL fwd | TorchRL fwd+bwd | raw fwd | raw fwd+bwd "
+          "| wrapper overhead (fwd+bwd) |")
     print("|---|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['env']} | {r['solver']} | {r['num_envs']} | {r['torchrl_fwd']:,.0f} | {r['torchrl_fwd_bwd']:,.0f} | "
+        print(f"| {r['env']} | {r['solver']} | {r['num_envs']} | {r['torchrl_fwd']:,.0f} | "
+              f"{r['torchrl_fwd_bwd']:,.0f} | "
               f"{r['raw_fwd']:,.0f} | {r['raw_fwd_bwd']:,.0f} | {100 * r['wrapper_overhead']:.0f} % |")
     return rows
 

@@ -55,6 +55,7 @@ from newton.solvers import SolverFeatherstone
 
 __all__ = [
     "ArticulatedSim",
+    "ArticulationSolver",
     "FeatherstoneStepper",
     "ContactTemplate",
     "contact_points_from_shapes",
@@ -494,8 +495,10 @@ class FeatherstoneStepper(SolverFeatherstone):
         return a
 
 
-class ArticulatedSim:
-    """``num_envs`` copies of one articulation on Featherstone with ground contact.
+class ArticulationSolver:
+    """What the locomotion envs need of a solver: ``num_envs`` copies of one robot, stepped one
+    control step at a time. :class:`ArticulatedSim` (Newton's Featherstone kernels) and
+    :class:`~torchrl_shac.envs.fused.FusedArticulatedSim` (one generated kernel) implement it.
 
     Args:
         template: the robot (one world), e.g. from :func:`load_mjcf_template`, with its joint
@@ -505,7 +508,7 @@ class ArticulatedSim:
         substeps: substeps per control step.
         frame_dt: control step length.
         gear: per-actuated-dof torque scale (multiplied by the per-world ``action_strength``).
-        act_offset: first actuated dof in a world (6 after a free root).
+        act_offset: first actuated dof in a world (6 after a FREE root, 3 after the planar root).
         implicit_contact: treat the contact dampers, sticking friction and joint damping
             backward-Euler in the velocity update (default); ``False`` gives dflex's fully
             explicit update (kept for comparison: its tangent dynamics are unstable whenever
@@ -524,25 +527,59 @@ class ArticulatedSim:
         act_offset: int = 6,
         implicit_contact: bool = True,
     ) -> None:
-        self.num_envs = num_envs
+        self.num_envs = int(num_envs)
         self.device = wp.get_device(device)
         self.substeps = int(substeps)
         self.dt = float(frame_dt) / self.substeps
         self.implicit_contact = bool(implicit_contact)
         self.template = template
         self.contacts = contact_points_from_shapes(template)
-        builder = newton.ModelBuilder()
-        builder.replicate(template, num_envs)
-        self.model = builder.finalize(device=self.device, requires_grad=True)
         self.bodies_per_world = template.body_count
         self.coords_per_world = template.joint_coord_count
         self.dofs_per_world = template.joint_dof_count
+        self.act_dim = len(gear)
+        self.act_offset = int(act_offset)
+        #: body COM in body frame of each template body, [bodies_per_world, 3]
+        self.body_com = np.asarray(template.body_com, dtype=np.float32).reshape(-1, 3)
+
+    def simulate(
+        self,
+        action: wp.array,
+        joint_q: wp.array,
+        joint_qd: wp.array,
+        params: dict[str, wp.array],
+        joint_q_out: wp.array,
+        joint_qd_out: wp.array,
+        *,
+        record: bool,
+    ) -> None:
+        """One control step ``(joint_q, joint_qd) -> (joint_q_out, joint_qd_out)`` of every world
+        (flat world-major arrays, Newton's public convention: FREE root position and xyzw
+        quaternion, COM linear and angular velocity in the world frame). With ``record`` the call
+        runs under a ``wp.Tape`` and must leave it exact (fresh intermediates)."""
+        raise NotImplementedError
+
+    def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
+        """Ground-contact wrenches ``[num_envs * bodies]`` (force, torque about the body COM;
+        world frame) of a state, forward only (diagnostics)."""
+        raise NotImplementedError
+
+
+class ArticulatedSim(ArticulationSolver):
+    """``num_envs`` copies of one articulation on Newton's Featherstone kernels with ground contact
+    (arguments: :class:`ArticulationSolver`)."""
+
+    def __init__(self, template: newton.ModelBuilder, **kwargs) -> None:
+        super().__init__(template, **kwargs)
+        num_envs = self.num_envs
+        gear = kwargs["gear"]
+        builder = newton.ModelBuilder()
+        builder.replicate(template, num_envs)
+        self.model = builder.finalize(device=self.device, requires_grad=True)
         m = self.model
         assert m.body_count == num_envs * self.bodies_per_world
         assert m.joint_coord_count == num_envs * self.coords_per_world
         assert m.articulation_count == num_envs
-        self.act_dim = len(gear)
-        self.act_offset = int(act_offset)
         dev = self.device
         self.gear = wp.array(np.asarray(gear, dtype=np.float32), dtype=wp.float32, device=dev)
         ct = self.contacts
@@ -556,8 +593,6 @@ class ArticulatedSim:
         self.pair_bodies = wp.array(pb.reshape(-1), dtype=wp.int32, device=dev)
         self.pair_count = wp.array(pc, dtype=wp.int32, device=dev)
         self.max_pair_bodies = int(pb.shape[1])
-        #: body COM in body frame of each template body, [bodies_per_world, 3]
-        self.body_com = np.asarray(template.body_com, dtype=np.float32).reshape(-1, 3)
 
     # -------------------------------------------------------------------------------------
     def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:

@@ -61,7 +61,7 @@ import newton
 import numpy as np
 import warp as wp
 
-from torchrl_shac.envs.articulation import contact_points_from_shapes
+from torchrl_shac.envs.articulation import ArticulationSolver, contact_points_from_shapes
 
 __all__ = ["FusedArticulatedSim", "generate_kernel_source"]
 
@@ -173,9 +173,10 @@ def ground_contact(
         fty_raw = kf * vp[1]
         f = wp.vec3(-wp.clamp(ftx_raw, lower, upper), -wp.clamp(fty_raw, lower, upper), -(fn + fd))
         if dt_implicit > 0.0:
-            cx = float(0.0)
-            cy = float(0.0)
-            cz = float(0.0)
+            # typed locals: Warp reassigns them in the branches below
+            cx = float(0.0)  # noqa: UP018
+            cy = float(0.0)  # noqa: UP018
+            cz = float(0.0)  # noqa: UP018
             if ftx_raw > lower and ftx_raw < upper:
                 cx = dt_implicit * kf
             if fty_raw > lower and fty_raw < upper:
@@ -406,7 +407,9 @@ def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool) -> dict[int, l
             S_names[b].append(f"S_{b}_{lin + i}")
         # apparent derivative of S (Newton's jcalc_motion): angular axes moved by the preceding
         # angular dofs and carried by the prismatic ones
-        capp_ang = [f"wp.cross(a_{b}_{i}, a_{b}_{j}) * ({qda[i]} * {qda[j]})" for i in range(ang) for j in range(i + 1, ang)]
+        capp_ang = [
+            f"wp.cross(a_{b}_{i}, a_{b}_{j}) * ({qda[i]} * {qda[j]})" for i in range(ang) for j in range(i + 1, ang)
+        ]
         emit(f"{I8}cw_{b} = " + (" + ".join(capp_ang) if capp_ang else "wp.vec3()"))
         if lin and ang:
             v_lin = " + ".join(f"wp.quat_rotate(Rj_{b}, {_vec3(ax[i])}) * {ql_d}" for i, ql_d in enumerate(qdl[:lin]))
@@ -426,7 +429,8 @@ def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool) -> dict[int, l
             # inertia and bias force
             emit(f"{I8}R_{b} = wp.quat_to_matrix(wp.transform_get_rotation(X_{b}))")
             emit(f"{I8}cm_{b} = wp.transform_point(X_{b}, {_vec3(m.com[b])}) - o")
-            emit(f"{I8}I_{b} = spatial_inertia_at({_f(m.mass[b])}, cm_{b}, R_{b} @ {_mat33(m.inertia[b])} @ wp.transpose(R_{b}))")
+            emit(f"{I8}I_{b} = spatial_inertia_at({_f(m.mass[b])}, cm_{b}, "
+                 f"R_{b} @ {_mat33(m.inertia[b])} @ wp.transpose(R_{b}))")  # fmt: skip
             emit(f"{I8}fg_{b} = g * {_f(m.mass[b])}")
             emit(f"{I8}p_{b} = crf(v_{b}, I_{b} @ v_{b}) - wp.spatial_vector(fg_{b}, wp.cross(cm_{b}, fg_{b}))")
         # contacts of this body
@@ -706,51 +710,17 @@ def kernel_module(source: str, *, cpu: bool):
     return _load_generated(source, tag, CPU_MODULE_OPTIONS if cpu else CUDA_MODULE_OPTIONS)
 
 
-class FusedArticulatedSim:
-    """``num_envs`` copies of one robot (floating or world-attached root), one fused Warp kernel per control step.
+class FusedArticulatedSim(ArticulationSolver):
+    """``num_envs`` copies of one robot, one fused Warp kernel per control step.
 
-    The drop-in alternative to :class:`~torchrl_shac.envs.articulation.ArticulatedSim` (same
-    constructor arguments and :meth:`simulate` contract); see the module docstring for the
-    method and how it differs.
-
-    Args:
-        template: the robot (one world) with its joint constants set, e.g. from
-            :func:`~torchrl_shac.envs.articulation.load_mjcf_template`.
-        num_envs: number of worlds.
-        device: Warp device.
-        substeps: substeps per control step.
-        frame_dt: control step length.
-        gear: per-actuated-dof torque scale (times the per-world ``action_strength``).
-        act_offset: first actuated dof in a world (6 after a FREE root, 3 after the planar root).
-        implicit_contact: backward-Euler contact dampers, sticking friction and joint damping
-            (default), else dflex's explicit update.
+    The drop-in alternative to :class:`~torchrl_shac.envs.articulation.ArticulatedSim` (the
+    same :class:`~torchrl_shac.envs.articulation.ArticulationSolver` arguments and contract); see
+    the module docstring for the method and how it differs.
     """
 
-    def __init__(
-        self,
-        template: newton.ModelBuilder,
-        *,
-        num_envs: int,
-        device: wp.context.Device | str,
-        substeps: int,
-        frame_dt: float,
-        gear: Sequence[float],
-        act_offset: int = 6,
-        implicit_contact: bool = True,
-    ) -> None:
-        self.num_envs = int(num_envs)
-        self.device = wp.get_device(device)
-        self.substeps = int(substeps)
-        self.dt = float(frame_dt) / self.substeps
-        self.implicit_contact = bool(implicit_contact)
-        self.template = template
-        self.contacts = contact_points_from_shapes(template)
-        self.bodies_per_world = template.body_count
-        self.coords_per_world = template.joint_coord_count
-        self.dofs_per_world = template.joint_dof_count
-        self.act_dim = len(gear)
-        self.act_offset = int(act_offset)
-        self.body_com = np.asarray(template.body_com, dtype=np.float32).reshape(-1, 3)
+    def __init__(self, template: newton.ModelBuilder, **kwargs) -> None:
+        super().__init__(template, **kwargs)
+        gear, act_offset = kwargs["gear"], self.act_offset
         self.source = generate_kernel_source(template, gear=gear, act_offset=act_offset, implicit=self.implicit_contact)
         self._module = kernel_module(self.source, cpu=self.device.is_cpu)
         self._kernel = self._module.control_step_kernel
