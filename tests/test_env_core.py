@@ -202,6 +202,26 @@ def test_no_grad_path_matches_grad_path():
     assert torch.equal(out_ng["next", "reward"], out_fast["next", "reward"])
 
 
+def test_gradients_only_for_inputs_that_ask_for_them():
+    """Parameters that do not require grad get no Warp gradient buffer and no gradient; the action
+    gradient is the same either way; a parameter that requires grad gets one."""
+    env = _env()
+    td = env.reset()
+    a = torch.linspace(-1, 1, N).unsqueeze(-1)
+    grads = []
+    for with_param_grad in (False, True):
+        x = td.clone()
+        x["action"] = a.clone().requires_grad_(True)
+        p = x["params", "pole_mass"].clone().requires_grad_(with_param_grad)
+        x["params", "pole_mass"] = p
+        env.step(x)["next", "reward"].sum().backward()
+        grads.append(x["action"].grad)
+        assert (p.grad is not None) == with_param_grad
+        if with_param_grad:
+            assert torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0
+    assert torch.allclose(grads[0], grads[1])
+
+
 def test_truncation_and_auto_reset():
     env = _env(episode_length=4)
     with torch.no_grad():
