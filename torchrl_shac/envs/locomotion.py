@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 import warp as wp
 
-from torchrl_shac.envs.articulation import ArticulatedSim
+from torchrl_shac.envs.articulation import ArticulatedSim, ArticulationSolver
 from torchrl_shac.envs.base import WarpEnv
 from torchrl_shac.envs.fused import FusedArticulatedSim
 
@@ -67,10 +67,11 @@ class LocomotionEnv(WarpEnv):
     constants), :meth:`_compute_reward` and :meth:`_compute_terminated`.
 
     Keyword Args:
-        solver: ``"fused"`` (the default where :attr:`solvers` lists it): :class:`~torchrl_shac.envs.fused.FusedArticulatedSim`, one
-            generated Warp kernel per control step (the articulated-body algorithm, all
-            substeps fused); ``"newton"``: :class:`~torchrl_shac.envs.articulation.ArticulatedSim`,
-            Newton's Featherstone kernels (the reference the fused solver is tested against).
+        solver: ``"fused"`` (the default where :attr:`solvers` lists it):
+            :class:`~torchrl_shac.envs.fused.FusedArticulatedSim`, one generated Warp kernel per
+            control step (the articulated-body algorithm, all substeps fused); ``"newton"``:
+            :class:`~torchrl_shac.envs.articulation.ArticulatedSim`, Newton's Featherstone kernels
+            (the reference the fused solver is tested against).
         implicit_contact: integrate the contact dampers, sticking friction and joint damping
             backward-Euler (default ``True``); ``False`` gives dflex's fully explicit update, whose
             gradients blow up on these robots (see :mod:`torchrl_shac.envs.articulation`).
@@ -114,21 +115,26 @@ class LocomotionEnv(WarpEnv):
     def _configure_template(self, builder) -> None:
         """Adjust joint constants of the one-robot builder before it is replicated."""
 
-    def _build(self) -> None:
-        from torchrl_shac.envs.articulation import load_mjcf_template
-
-        template = load_mjcf_template(self.mjcf_path, density=self.density)
-        self._configure_template(template)
+    def _make_sim(self, template, *, act_offset: int) -> ArticulationSolver:
+        """The solver chosen by ``solver=`` for ``num_envs`` copies of ``template``."""
         sim_cls = FusedArticulatedSim if self.solver == "fused" else ArticulatedSim
-        self.sim = sim_cls(
+        return sim_cls(
             template,
             num_envs=self.num_envs,
             device=self.wp_device,
             substeps=self.substeps,
             frame_dt=self.frame_dt,
             gear=self.gear,
+            act_offset=act_offset,
             implicit_contact=self.implicit_contact,
         )
+
+    def _build(self) -> None:
+        from torchrl_shac.envs.articulation import load_mjcf_template
+
+        template = load_mjcf_template(self.mjcf_path, density=self.density)
+        self._configure_template(template)
+        self.sim = self._make_sim(template, act_offset=6)
         self.n_coords = self.sim.coords_per_world
         self.n_dofs = self.sim.dofs_per_world
         if len(self.start_joint_q) not in (0, self.n_coords - 7):

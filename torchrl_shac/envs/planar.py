@@ -25,8 +25,6 @@ import newton
 import numpy as np
 import torch
 
-from torchrl_shac.envs.articulation import ArticulatedSim
-from torchrl_shac.envs.fused import FusedArticulatedSim
 from torchrl_shac.envs.locomotion import LocomotionEnv
 
 __all__ = ["PlanarLocomotionEnv", "gymnasium_asset", "load_mjcf_string"]
@@ -126,17 +124,7 @@ class PlanarLocomotionEnv(LocomotionEnv):
         # dflex reads the damping attribute of each joint only (MuJoCo class defaults are ignored)
         self._file_damping = self._damping_from_xml(xml, template.joint_dof_count)
         self._configure_template(template)
-        sim_cls = FusedArticulatedSim if self.solver == "fused" else ArticulatedSim
-        self.sim = sim_cls(
-            template,
-            num_envs=self.num_envs,
-            device=self.wp_device,
-            substeps=self.substeps,
-            frame_dt=self.frame_dt,
-            gear=self.gear,
-            act_offset=ROOT_DOFS,
-            implicit_contact=self.implicit_contact,
-        )
+        self.sim = self._make_sim(template, act_offset=ROOT_DOFS)
         self.n_coords = self.sim.coords_per_world
         self.n_dofs = self.sim.dofs_per_world
         if self.n_coords != self.n_dofs or self.action_dim != self.n_dofs - ROOT_DOFS:
