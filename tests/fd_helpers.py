@@ -8,6 +8,8 @@ perturbations), accepting agreement at any of the given step sizes.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from torchrl_shac.envs import make_env
@@ -72,3 +74,53 @@ def grad_norm_open_loop(env, td0, actions):
         td = td_next
     total.backward()
     return float(a.grad.norm())
+
+
+def fd_suite(env, td0, T, amp, rtol, gen, *, contact_params: bool, joints_from: int, root_label: str):
+    """Autograd vs finite differences of an open-loop ``T``-step return from ``td0``: two action
+    directions, the root position (coordinates ``:3``), the joint angles (``joints_from:``), the
+    velocities, ``action_strength`` and, with ``contact_params``, the four contact parameters."""
+    state0 = {k: td0["state", k].detach().clone() for k in env.state_keys}
+    params0 = {k: td0["params", k].detach().clone() for k in env.param_keys}
+    acts0 = (torch.rand(T, env.num_envs, env.action_dim, generator=gen) * 2 - 1) * amp
+    acts = acts0.clone().requires_grad_(True)
+    state = {k: v.clone().requires_grad_(True) for k, v in state0.items()}
+    params = {k: v.clone().requires_grad_(True) for k, v in params0.items()}
+    ret = rollout_return(env, td0, acts, state, params)
+    ret.backward()
+    R = float(ret.detach())
+    assert math.isfinite(R) and env.num_nonfinite_grads == 0
+
+    def unit(shape, mask=None):
+        u = torch.randn(shape, generator=gen)
+        if mask is not None:
+            u = u * mask
+        return u / u.norm()
+
+    fa = lambda a: rollout_return(env, td0, a, state0, params0)  # noqa: E731
+    noise = return_noise(fa, acts0, unit(acts0.shape))
+    for i in range(2):
+        directional_check(
+            f"action dir {i}", fa, acts0, acts.grad, unit(acts0.shape), (1e-2, 3e-3, 1e-3), R, rtol, noise
+        )
+    q0 = state0["joint_q"]
+    root = torch.zeros_like(q0)
+    root[:, :3] = 1.0
+    joints = torch.zeros_like(q0)
+    joints[:, joints_from:] = 1.0
+    fq = lambda q: rollout_return(env, td0, acts0, {**state0, "joint_q": q}, params0)  # noqa: E731
+    directional_check(
+        root_label, fq, q0, state["joint_q"].grad, unit(q0.shape, root), (1e-3, 3e-4, 1e-4), R, rtol, noise
+    )
+    directional_check(
+        "joint angles", fq, q0, state["joint_q"].grad, unit(q0.shape, joints), (1e-3, 3e-4, 1e-4), R, rtol, noise
+    )
+    qd0 = state0["joint_qd"]
+    directional_check("velocities", lambda v: rollout_return(env, td0, acts0, {**state0, "joint_qd": v}, params0),
+                       qd0, state["joint_qd"].grad, unit(qd0.shape), (1e-2, 3e-3, 1e-3), R, rtol, noise)  # fmt: skip
+    names = ["action_strength"] + (["contact_ke", "contact_kd", "contact_kf", "contact_mu"] if contact_params else [])
+    for k in names:
+        h = 0.01 * env.nominal_params[k]
+        fp = lambda p, k=k: rollout_return(env, td0, acts0, state0, {**params0, k: p})  # noqa: E731
+        ones = torch.ones_like(params0[k])
+        directional_check(k, fp, params0[k], params[k].grad, ones, (h, h / 3, h / 10), R, rtol, noise)

@@ -14,60 +14,14 @@ import math
 
 import pytest
 import torch
-from fd_helpers import directional_check, grad_norm_open_loop, make_test_env, return_noise, rollout_return
+from fd_helpers import fd_suite, grad_norm_open_loop, make_test_env
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_shac.envs import list_envs
 
 ENVS = ["hopper", "cheetah"]
 ROOT = 3  # planar root dofs: x, z, pitch
-
-
-def _fd_suite(env, td0, T, amp, rtol, gen, *, contact_params: bool):
-    state0 = {k: td0["state", k].detach().clone() for k in env.state_keys}
-    params0 = {k: td0["params", k].detach().clone() for k in env.param_keys}
-    acts0 = (torch.rand(T, env.num_envs, env.action_dim, generator=gen) * 2 - 1) * amp
-    acts = acts0.clone().requires_grad_(True)
-    state = {k: v.clone().requires_grad_(True) for k, v in state0.items()}
-    params = {k: v.clone().requires_grad_(True) for k, v in params0.items()}
-    ret = rollout_return(env, td0, acts, state, params)
-    ret.backward()
-    R = float(ret.detach())
-    assert math.isfinite(R) and env.num_nonfinite_grads == 0
-
-    def unit(shape, mask=None):
-        u = torch.randn(shape, generator=gen)
-        if mask is not None:
-            u = u * mask
-        return u / u.norm()
-
-    fa = lambda a: rollout_return(env, td0, a, state0, params0)  # noqa: E731
-    noise = return_noise(fa, acts0, unit(acts0.shape))
-    for i in range(2):
-        directional_check(
-            f"action dir {i}", fa, acts0, acts.grad, unit(acts0.shape), (1e-2, 3e-3, 1e-3), R, rtol, noise
-        )
-    q0 = state0["joint_q"]
-    root = torch.zeros_like(q0)
-    root[:, :ROOT] = 1.0
-    joints = torch.zeros_like(q0)
-    joints[:, ROOT:] = 1.0
-    fq = lambda q: rollout_return(env, td0, acts0, {**state0, "joint_q": q}, params0)  # noqa: E731
-    directional_check(
-        "root x/z/pitch", fq, q0, state["joint_q"].grad, unit(q0.shape, root), (1e-3, 3e-4, 1e-4), R, rtol, noise
-    )
-    directional_check(
-        "joint angles", fq, q0, state["joint_q"].grad, unit(q0.shape, joints), (1e-3, 3e-4, 1e-4), R, rtol, noise
-    )
-    qd0 = state0["joint_qd"]
-    directional_check("velocities", lambda v: rollout_return(env, td0, acts0, {**state0, "joint_qd": v}, params0),
-                       qd0, state["joint_qd"].grad, unit(qd0.shape), (1e-2, 3e-3, 1e-3), R, rtol, noise)  # fmt: skip
-    names = ["action_strength"] + (["contact_ke", "contact_kd", "contact_kf", "contact_mu"] if contact_params else [])
-    for k in names:
-        h = 0.01 * env.nominal_params[k]
-        fp = lambda p, k=k: rollout_return(env, td0, acts0, state0, {**params0, k: p})  # noqa: E731
-        ones = torch.ones_like(params0[k])
-        directional_check(k, fp, params0[k], params[k].grad, ones, (h, h / 3, h / 10), R, rtol, noise)
+_FD_LAYOUT = {"joints_from": ROOT, "root_label": "root x/z/pitch"}
 
 
 def _settle(env, steps):
@@ -189,7 +143,8 @@ def test_gradients_match_finite_differences_in_air(name):
     q = td0["state", "joint_q"].clone()
     q[:, 1] += 2.0
     td0["state", "joint_q"] = q
-    _fd_suite(env, td0, 4, amp=0.5, rtol=2e-2, gen=torch.Generator().manual_seed(0), contact_params=False)
+    fd_suite(env, td0, 4, amp=0.5, rtol=2e-2, gen=torch.Generator().manual_seed(0),
+             contact_params=False, **_FD_LAYOUT)  # fmt: skip
 
 
 @pytest.mark.parametrize("name", ENVS)
@@ -197,7 +152,8 @@ def test_gradients_match_finite_differences_in_contact(name):
     env = make_test_env(name)
     td0 = _settle(env, 30)
     assert (env.contact_forces(td0["state"], td0["params"])[..., 2].sum(-1) > 0).all()
-    _fd_suite(env, td0, 4, amp=0.1, rtol=5e-2, gen=torch.Generator().manual_seed(0), contact_params=True)
+    fd_suite(env, td0, 4, amp=0.1, rtol=5e-2, gen=torch.Generator().manual_seed(0),
+             contact_params=True, **_FD_LAYOUT)  # fmt: skip
 
 
 @pytest.mark.parametrize("name", ENVS)
