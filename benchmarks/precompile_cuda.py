@@ -26,14 +26,11 @@ def main(argv: list[str] | None = None) -> None:
     import warp as wp
 
     from torchrl_shac.envs import make_env
-    from torchrl_shac.envs.fused import generate_kernel_source, kernel_module
+    from torchrl_shac.envs.fused import kernel_module
 
     for name in args.envs:
         env = make_env(name, num_envs=1, seed=0)
-        sim = env.sim
-        source = generate_kernel_source(sim.template, gear=env.gear, act_offset=sim.act_offset,
-                                        implicit=sim.implicit_contact)  # fmt: skip
-        module = kernel_module(source, cpu=False)
+        module = kernel_module(env.sim.source, cpu=False)  # the source the env built, compiled for CUDA
         t0 = time.perf_counter()
         wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
         print(json.dumps({"env": name, "module": module.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
