@@ -18,7 +18,7 @@ import math
 import pytest
 import torch
 from fd_helpers import fd_suite, grad_norm_open_loop, make_test_env
-from torchrl.envs.utils import check_env_specs
+from torchrl.envs.utils import check_env_specs, step_mdp
 
 from torchrl_shac.envs import list_envs, make_env
 
@@ -72,6 +72,35 @@ def test_start_observation_layout(name):
     assert obs[11 + 2 * n] == pytest.approx(1.0)  # up
     assert obs[12 + 2 * n] == pytest.approx(1.0)  # heading towards +x
     assert torch.allclose(obs[13 + 2 * n :], torch.zeros(n))
+
+
+@pytest.mark.parametrize("name", ENVS)
+def test_step_observation_kernel_matches_torch_formula(name):
+    """A step's observation comes from ``observation_kernel`` (on the physics tape); it equals the
+    torch formula used at reset, and so do its gradients."""
+    env = make_test_env(name, num_envs=3, seed=4)
+    td = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(5):  # a moving, rotated state
+        td["action"] = 2 * torch.rand(3, env.action_dim, generator=gen) - 1
+        td = step_mdp(env.step(td))
+    action = (2 * torch.rand(3, env.action_dim, generator=gen) - 1).requires_grad_(True)
+    td["action"] = action
+    td["state", "joint_q"] = td["state", "joint_q"].clone().requires_grad_(True)
+    out = env.step(td)["next"]
+    reference = env._observation_torch(dict(out["state"].items()), action)
+    assert torch.allclose(out["observation"], reference, atol=1e-5, rtol=1e-5)
+    w = torch.randn(reference.shape, generator=gen)
+    g_kernel = torch.autograd.grad((out["observation"] * w).sum(), [action, td["state", "joint_q"]])
+    td2 = td.clone(False)
+    td2["state", "joint_q"] = td["state", "joint_q"].detach().clone().requires_grad_(True)
+    a2 = action.detach().clone().requires_grad_(True)
+    td2["action"] = a2
+    st = env.step(td2)["next", "state"]
+    ref2 = env._observation_torch(dict(st.items()), a2)
+    g_torch = torch.autograd.grad((ref2 * w).sum(), [a2, td2["state", "joint_q"]])
+    for gk, gt in zip(g_kernel, g_torch):
+        assert torch.allclose(gk, gt, atol=1e-4, rtol=1e-4)
 
 
 def test_stochastic_init_ranges():

@@ -21,9 +21,45 @@ if TYPE_CHECKING:  # pragma: no cover
     from torchrl_shac.envs.base import WarpEnv
 
 
+_WP_DEVICES: dict[torch.device, wp.context.Device] = {}
+
+
+def _wp_device(device: torch.device) -> wp.context.Device:
+    dev = _WP_DEVICES.get(device)
+    if dev is None:
+        dev = _WP_DEVICES[device] = wp.device_from_torch(device)
+    return dev
+
+
+def warp_view(t: torch.Tensor, grad: torch.Tensor | None = None) -> wp.array:
+    """Zero-copy Warp view of a contiguous float32 tensor (its shape kept), with ``grad`` (a
+    tensor of the same shape) as its gradient buffer when given.
+
+    A few microseconds, where ``wp.from_torch`` takes 7 us (25 us when it allocates a gradient):
+    a step makes about a dozen such views, so this is part of the wrapper's fixed cost per step.
+    The view keeps ``t`` and ``grad`` alive.
+    """
+    if t.dtype != torch.float32 or not t.is_contiguous():
+        raise ValueError(f"warp_view needs a contiguous float32 tensor, got {t.dtype}, strides {t.stride()}.")
+    dev = _wp_device(t.device)
+    g = None
+    if grad is not None:
+        g = wp.array(ptr=grad.data_ptr(), dtype=wp.float32, shape=tuple(grad.shape), device=dev, copy=False)
+        g._tensor = grad
+    a = wp.array(ptr=t.data_ptr(), dtype=wp.float32, shape=tuple(t.shape), device=dev, copy=False, grad=g,
+                 requires_grad=grad is not None)  # fmt: skip
+    a._tensor = t
+    return a
+
+
 def to_warp(t: torch.Tensor, requires_grad: bool) -> wp.array:
-    """Zero-copy flat float32 Warp view of a tensor (detached; contiguous copy if needed)."""
-    return wp.from_torch(t.detach().contiguous().reshape(-1), requires_grad=requires_grad)
+    """Zero-copy flat float32 Warp view of a tensor (detached; contiguous copy if needed), with a
+    zero-filled gradient buffer when ``requires_grad``."""
+    t = t.detach()
+    if t.dtype != torch.float32:
+        t = t.to(torch.float32)
+    t = t.contiguous().reshape(-1)
+    return warp_view(t, torch.zeros_like(t) if requires_grad else None)
 
 
 def _world_finite(t: torch.Tensor) -> torch.Tensor:
@@ -60,10 +96,11 @@ class WarpStepFunction(torch.autograd.Function):
         with ctx.env.torch_stream():
             for arr, g in zip(ctx.out_arrays, grad_outputs):
                 if g is not None:
-                    arr.grad.assign(to_warp(g, False))
+                    arr.grad._tensor.copy_(g.reshape(-1))
             tape.backward()
+        # the gradient buffers are this step's own (see WarpEnv._simulate_tensors): no copy needed
         grads = [
-            None if arr is None or arr.grad is None else wp.to_torch(arr.grad).clone().reshape(shape)
+            None if arr is None or arr.grad is None else arr.grad._tensor.view(shape)
             for arr, shape in zip(ctx.in_arrays, ctx.shapes)
         ]
         ctx.tape = None

@@ -44,7 +44,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_shac.envs._bridge import WarpStepFunction, to_warp
+from torchrl_shac.envs._bridge import WarpStepFunction, warp_view
 
 __all__ = ["WarpEnv"]
 
@@ -312,13 +312,22 @@ class WarpEnv(EnvBase):
         if needs_grad is not None:
             flags[1 + len(states):] = [record and bool(f) for f in needs_grad[1 + len(states):]]
         dims = {**self._state_dims, **self._aux_dims}
-        outs = [torch.empty((self.num_envs, d), dtype=torch.float32, device=self.device) for d in dims.values()]
-        # every Warp allocation (grad buffers are zero-filled by a launch) and launch goes on torch's stream
+        n = self.num_envs
+        ins = [_flat32(t) for t in (action, *states, *params)]
+        # the outputs, and (when recording) one zero-filled buffer holding every gradient of the step
+        outs = [torch.empty((n, d), dtype=torch.float32, device=self.device) for d in dims.values()]
+        grads: list[torch.Tensor | None] = [None] * (n_in + len(outs))
+        if record:
+            sizes = [t.numel() for t, f in zip(ins, flags) if f] + [o.numel() for o in outs]
+            buf = iter(torch.zeros(sum(sizes), dtype=torch.float32, device=self.device).split(sizes))
+            grads = [next(buf) if f else None for f in flags] + [next(buf) for _ in outs]
+        # every Warp launch goes on torch's stream
         with self.torch_stream():
-            a_wp = to_warp(action, flags[0])
-            s_in = {k: to_warp(t, f) for k, t, f in zip(self._state_dims, states, flags[1:])}
-            p_in = {k: to_warp(t, f) for k, t, f in zip(self._nominal_params, params, flags[1 + len(states):])}
-            s_out = {k: wp.from_torch(o.reshape(-1), requires_grad=record) for k, o in zip(dims, outs)}
+            views = [warp_view(t, g) for t, g in zip(ins, grads)]
+            a_wp = views[0]
+            s_in = dict(zip(self._state_dims, views[1:1 + len(states)]))
+            p_in = dict(zip(self._nominal_params, views[1 + len(states):n_in]))
+            s_out = {k: warp_view(o.view(-1), g) for k, o, g in zip(dims, outs, grads[n_in:])}
             if record:
                 tape = wp.Tape()
                 with tape:
@@ -483,6 +492,14 @@ class WarpEnv(EnvBase):
             f"{type(self).__name__}(num_envs={self.num_envs}, device={self.device}, "
             f"requires_grad={self.requires_grad}, episode_length={self.episode_length})"
         )
+
+
+def _flat32(t: torch.Tensor) -> torch.Tensor:
+    """``t`` detached, float32, contiguous and flat (no copy when it already is)."""
+    t = t.detach()
+    if t.dtype != torch.float32:
+        t = t.to(torch.float32)
+    return t.contiguous().view(-1)
 
 
 def per_world_param(

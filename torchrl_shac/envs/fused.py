@@ -37,9 +37,10 @@ armature they agree to float32 rounding, ``tests/test_fused_solver.py``). Differ
   ``dt c w w^T`` (``w`` the unit force ``d`` at the point) of its body, so ABA solves the same
   linear system.
 
-Differentiation: the kernel reads substep ``s`` from ``q_buf[s]`` and writes ``q_buf[s + 1]``;
-while recording every slot is written once, so Warp's adjoint (which replays each iteration of
-the substep loop backwards) is exact. Without recording the buffer has two slots (ping-pong).
+Differentiation: substep ``s`` starts from the control step's input (``s = 0``) or from
+``q_buf[s - 1]`` and writes ``q_buf[s]`` (the last one writes the output instead); while
+recording every slot is written once, so Warp's adjoint (which replays each iteration of the
+substep loop backwards) is exact. Without recording the buffer has two slots (ping-pong).
 Gradients flow to the action, the incoming state and the per-world parameters
 (``action_strength``, ``contact_ke``, ``contact_kd``, ``contact_kf``, ``contact_mu``); the
 robot's constants are baked in and receive none.
@@ -59,13 +60,15 @@ from collections.abc import Sequence
 
 import newton
 import numpy as np
+import torch
 import warp as wp
 
+from torchrl_shac.envs._bridge import warp_view
 from torchrl_shac.envs.articulation import ArticulationSolver, contact_points_from_shapes
 
 __all__ = ["FusedArticulatedSim", "generate_kernel_source"]
 
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 
 
 # ---------------------------------------------------------------------------------------------
@@ -236,11 +239,13 @@ def joint_passive_force(
     return f
 
 
-@wp.kernel
-def copy_into_slot_kernel(src: wp.array(dtype=wp.float32), dst: wp.array2d(dtype=wp.float32)):
-    """``dst[0, :] = src`` (differentiable)."""
-    i = wp.tid()
-    dst[0, i] = src[i]
+@wp.func
+def read_state(x_in: wp.array(dtype=wp.float32), x_buf: wp.array2d(dtype=wp.float32), s: int, slot: int, i: int):
+    """Entry ``i`` of the state a substep ``s`` starts from: the control step's input at ``s = 0``,
+    else what substep ``s - 1`` wrote to ``x_buf[slot]``."""
+    if s == 0:
+        return x_in[i]
+    return x_buf[slot, i]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -471,7 +476,7 @@ def generate_kernel_source(
     emit("import warp as wp")
     emit("from torchrl_shac.envs.fused import (")
     emit("    crm, crf, spatial_inertia_at, solve6, ground_contact, contact_inertia_blocks, spatial_from_blocks,")
-    emit("    joint_passive_force,")
+    emit("    joint_passive_force, read_state,")
     emit(")")
     emit("from newton._src.sim.articulation import (")
     emit("    transform_2d_rotational_axes, compute_2d_rotational_dofs,")
@@ -486,6 +491,8 @@ def generate_kernel_source(
     emit("")
     emit("@wp.kernel")
     emit("def control_step_kernel(")
+    emit("    q_in: wp.array(dtype=wp.float32),")
+    emit("    qd_in: wp.array(dtype=wp.float32),")
     emit("    q_buf: wp.array2d(dtype=wp.float32),")
     emit("    qd_buf: wp.array2d(dtype=wp.float32),")
     emit("    action: wp.array(dtype=wp.float32),")
@@ -514,12 +521,12 @@ def generate_kernel_source(
         act_dof[m.act_offset + k] = f"tau_act_{k}"
     emit(f"{I4}g = {_vec3(m.gravity)}")
     emit(f"{I4}for s in range(num_substeps):")
-    emit(f"{I8}si = s % num_slots")
-    emit(f"{I8}so = (s + 1) % num_slots")
+    emit(f"{I8}si = (s + num_slots - 1) % num_slots")
+    emit(f"{I8}so = s % num_slots")
     for i in range(nq):
-        emit(f"{I8}q_{i} = q_buf[si, w * NQ + {i}]")
+        emit(f"{I8}q_{i} = read_state(q_in, q_buf, s, si, w * NQ + {i})")
     for i in range(nd):
-        emit(f"{I8}qd_{i} = qd_buf[si, w * ND + {i}]")
+        emit(f"{I8}qd_{i} = read_state(qd_in, qd_buf, s, si, w * ND + {i})")
 
     S_names = _emit_kinematics(m, emit, I8, dynamics=True)
 
@@ -626,11 +633,12 @@ def generate_kernel_source(
             outs_q.append(f"qn_{qs + i}")
             outs_qd.append(f"qdn_{ds + i}")
     assert len(outs_q) == nq and len(outs_qd) == nd
+    emit(f"{I8}if s < num_substeps - 1:")
     for i, e in enumerate(outs_q):
-        emit(f"{I8}q_buf[so, w * NQ + {i}] = {e}")
+        emit(f"{I8}{I4}q_buf[so, w * NQ + {i}] = {e}")
     for i, e in enumerate(outs_qd):
-        emit(f"{I8}qd_buf[so, w * ND + {i}] = {e}")
-    emit(f"{I8}if s == num_substeps - 1:")
+        emit(f"{I8}{I4}qd_buf[so, w * ND + {i}] = {e}")
+    emit(f"{I8}else:")
     for i, e in enumerate(outs_q):
         emit(f"{I8}{I4}q_out[w * NQ + {i}] = {e}")
     for i, e in enumerate(outs_qd):
@@ -741,12 +749,17 @@ class FusedArticulatedSim(ArticulationSolver):
         return f
 
     def _buffers(self, record: bool) -> tuple[wp.array, wp.array]:
+        """The substep states between the control step's input and output: ``substeps - 1``
+        fresh slots (with zeroed gradients) while recording, else two reused slots (ping-pong)."""
         n = self.num_envs
         if record:
-            slots = self.substeps + 1
-            qb = wp.zeros((slots, n * self.coords_per_world), dtype=wp.float32, device=self.device, requires_grad=True)
-            qdb = wp.zeros((slots, n * self.dofs_per_world), dtype=wp.float32, device=self.device, requires_grad=True)
-            return qb, qdb
+            slots = max(self.substeps - 1, 1)
+            nq, nd = slots * n * self.coords_per_world, slots * n * self.dofs_per_world
+            dev = wp.device_to_torch(self.device)
+            data = torch.empty(nq + nd, dtype=torch.float32, device=dev)
+            grad = torch.zeros(nq + nd, dtype=torch.float32, device=dev)
+            return (warp_view(data[:nq].view(slots, -1), grad[:nq].view(slots, -1)),
+                    warp_view(data[nq:].view(slots, -1), grad[nq:].view(slots, -1)))  # fmt: skip
         if "q" not in self._scratch:
             self._scratch["q"] = wp.zeros((2, n * self.coords_per_world), dtype=wp.float32, device=self.device)
             self._scratch["qd"] = wp.zeros((2, n * self.dofs_per_world), dtype=wp.float32, device=self.device)
@@ -764,17 +777,16 @@ class FusedArticulatedSim(ArticulationSolver):
         record: bool,
     ) -> None:
         """One control step: ``(joint_q, joint_qd) -> (joint_q_out, joint_qd_out)`` (flat arrays,
-        world-major, Newton's public convention). With ``record`` (under a ``wp.Tape``) the
-        substep states go to fresh buffers so that the tape's backward pass is exact."""
+        world-major, Newton's public convention), one kernel launch. With ``record`` (under a
+        ``wp.Tape``) the substep states go to fresh buffers so that the tape's backward pass is
+        exact."""
         qb, qdb = self._buffers(record)
-        dev = self.device
-        wp.launch(copy_into_slot_kernel, dim=joint_q.shape[0], inputs=[joint_q], outputs=[qb], device=dev)
-        wp.launch(copy_into_slot_kernel, dim=joint_qd.shape[0], inputs=[joint_qd], outputs=[qdb], device=dev)
         wp.launch(
             self._kernel,
             dim=self.num_envs,
-            inputs=[qb, qdb, action, params["action_strength"], params["contact_ke"], params["contact_kd"],
-                    params["contact_kf"], params["contact_mu"], self.substeps, qb.shape[0], self.dt],
+            inputs=[joint_q, joint_qd, qb, qdb, action, params["action_strength"], params["contact_ke"],
+                    params["contact_kd"], params["contact_kf"], params["contact_mu"], self.substeps, qb.shape[0],
+                    self.dt],
             outputs=[joint_q_out, joint_qd_out],
-            device=dev,
+            device=self.device,
         )  # fmt: skip

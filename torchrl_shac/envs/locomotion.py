@@ -60,6 +60,59 @@ def quat_from_angle_axis(angle: torch.Tensor, axis: torch.Tensor) -> torch.Tenso
     return torch.cat([axis * torch.sin(half), torch.cos(half)], dim=-1)
 
 
+@wp.kernel
+def observation_kernel(
+    joint_q: wp.array(dtype=wp.float32),
+    joint_qd: wp.array(dtype=wp.float32),
+    action: wp.array(dtype=wp.float32),
+    root_com: wp.vec3,
+    target: wp.vec3,
+    joint_vel_scaling: float,
+    num_joints: int,
+    obs: wp.array(dtype=wp.float32),
+):
+    """The observation of :class:`LocomotionEnv` (see the module docstring) of one world, from
+    the state the step just produced; the same formula as ``LocomotionEnv._observation_torch``,
+    in one launch instead of ~30 torch ops (and as many autograd nodes)."""
+    w = wp.tid()
+    nq = 7 + num_joints
+    nd = 6 + num_joints
+    no = 13 + 3 * num_joints
+    q0 = w * nq
+    d0 = w * nd
+    o0 = w * no
+    pos = wp.vec3(joint_q[q0], joint_q[q0 + 1], joint_q[q0 + 2])
+    rot = wp.quat(joint_q[q0 + 3], joint_q[q0 + 4], joint_q[q0 + 5], joint_q[q0 + 6])
+    v_com = wp.vec3(joint_qd[d0], joint_qd[d0 + 1], joint_qd[d0 + 2])
+    omega = wp.vec3(joint_qd[d0 + 3], joint_qd[d0 + 4], joint_qd[d0 + 5])
+    v_origin = v_com - wp.cross(omega, quat_rotate_unit(rot, root_com))
+    to_target = target - pos
+    target_dir = wp.normalize(wp.vec3(to_target[0], to_target[1], 0.0))
+    up = quat_rotate_unit(rot, wp.vec3(0.0, 0.0, 1.0))
+    heading = quat_rotate_unit(rot, wp.vec3(1.0, 0.0, 0.0))
+    obs[o0] = pos[2]
+    for i in range(4):
+        obs[o0 + 1 + i] = joint_q[q0 + 3 + i]
+    for i in range(3):
+        obs[o0 + 5 + i] = v_origin[i]
+        obs[o0 + 8 + i] = omega[i]
+    for j in range(num_joints):
+        obs[o0 + 11 + j] = joint_q[q0 + 7 + j]
+        obs[o0 + 11 + num_joints + j] = joint_vel_scaling * joint_qd[d0 + 6 + j]
+        obs[o0 + 13 + 2 * num_joints + j] = action[w * num_joints + j]
+    obs[o0 + 11 + 2 * num_joints] = up[2]
+    obs[o0 + 12 + 2 * num_joints] = wp.dot(heading, target_dir)
+
+
+@wp.func
+def quat_rotate_unit(q: wp.quat, v: wp.vec3):
+    """``v`` rotated by the unit xyzw quaternion ``q``: ``v + w t + u x t`` with ``t = 2 u x v``
+    (the formula of :func:`quat_rotate`)."""
+    u = wp.vec3(q[0], q[1], q[2])
+    t = 2.0 * wp.cross(u, v)
+    return v + q[3] * t + wp.cross(u, t)
+
+
 class LocomotionEnv(WarpEnv):
     """A floating-base robot from MJCF with dflex-style ground contact (solver: see ``solver`` below).
 
@@ -151,6 +204,8 @@ class LocomotionEnv(WarpEnv):
         self._start_pos = self._start_q[:3].clone()
         self._target = torch.as_tensor(np.asarray(self.target, dtype=np.float32), device=dev)
         self._root_com = torch.as_tensor(self.sim.body_com[0], device=dev)
+        self._obs_root_com = wp.vec3(*(float(x) for x in self.sim.body_com[0]))
+        self._obs_target = wp.vec3(*(float(x) for x in (self._target + self._start_pos).tolist()))
         self._x_axis = torch.tensor([1.0, 0.0, 0.0], device=dev)
         self._z_axis = torch.tensor([0.0, 0.0, 1.0], device=dev)
 
@@ -169,6 +224,10 @@ class LocomotionEnv(WarpEnv):
             "contact_mu": self.contact_mu,
         }
 
+    def _aux_layout(self) -> Mapping[str, int]:
+        # the step's observation, computed by observation_kernel on the same tape as the physics
+        return {"observation": self.observation_dim}
+
     def _simulate(self, action, state_in, params, state_out) -> None:
         self.sim.simulate(
             action,
@@ -179,6 +238,16 @@ class LocomotionEnv(WarpEnv):
             state_out["joint_qd"],
             record=bool(state_out["joint_q"].requires_grad),
         )
+        if "observation" not in state_out:  # a subclass with its own observation (planar robots)
+            return
+        wp.launch(
+            observation_kernel,
+            dim=self.num_envs,
+            inputs=[state_out["joint_q"], state_out["joint_qd"], action, self._obs_root_com, self._obs_target,
+                    self.joint_vel_obs_scaling, self.action_dim],
+            outputs=[state_out["observation"]],
+            device=self.wp_device,
+        )  # fmt: skip
 
     def _sample_initial_state(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         """DiffRL's start state, perturbed when ``stochastic_init``: root position ``U(-0.1, 0.1)``
@@ -194,6 +263,12 @@ class LocomotionEnv(WarpEnv):
         return {"joint_q": torch.cat([pos, rot, joints], dim=-1).contiguous(), "joint_qd": qd.contiguous()}
 
     def _compute_observation(self, state, action, params) -> torch.Tensor:
+        if "observation" in state:  # a step: observation_kernel computed it with the physics
+            return state["observation"]
+        return self._observation_torch(state, action)
+
+    def _observation_torch(self, state: Mapping[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+        """The observation in torch (resets; the reference :func:`observation_kernel` is tested against)."""
         q, qd = state["joint_q"], state["joint_qd"]
         pos, rot = q[:, 0:3], q[:, 3:7]
         v_com, omega = qd[:, 0:3], qd[:, 3:6]

@@ -158,6 +158,9 @@ class PlanarLocomotionEnv(LocomotionEnv):
         qd = self.uniform(n, self.n_dofs, -self.init_vel_noise, self.init_vel_noise)
         return {"joint_q": torch.cat([pos, pitch, joints], dim=-1).contiguous(), "joint_qd": qd.contiguous()}
 
+    def _aux_layout(self):
+        return {}  # the observation below is computed in torch
+
     def _compute_observation(self, state, action, params) -> torch.Tensor:
         return torch.cat([state["joint_q"][:, 1:], state["joint_qd"]], dim=-1)
 
