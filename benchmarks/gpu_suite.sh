@@ -3,16 +3,22 @@
 #
 # Stage the wheels first (see ../shared/tools/stage-device-wheels.sh: three calls carrying
 # .device-wheels/p1..p3), then on the warm machine:
-#   bash benchmarks/gpu_suite.sh fused        # issue 3/5: fused solver (compile, throughput), epoch times
+#   bash benchmarks/gpu_suite.sh fused        # issue 3/5: fused solver (cold start, throughput, kernel times), epoch times
+#   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh train_ant 400  # issue 4: SHAC on Ant, 3 seeds at once, time-limited
 #   bash benchmarks/gpu_suite.sh throughput   # issue 3: env-steps/s, all envs, 64..4096 worlds
-#   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM
-#   bash benchmarks/gpu_suite.sh train ant 480   # issue 4/6: 3 seeds x {SHAC, SHAC-ASAM, PPO}, time-limited
-#   bash benchmarks/gpu_suite.sh study ant    # issue 6: sweeps + report on the trained policies
+#   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM (10-epoch means)
+#   bash benchmarks/gpu_suite.sh train ant 380 [EPOCHS]  # issue 4/6: 3 seeds x {SHAC, SHAC-ASAM, PPO}, time-limited
+#   bash benchmarks/gpu_suite.sh study ant [ROLLOUTS]    # issue 6: sweeps + sharpness + report on the trained policies
 # Optional, to skip NVRTC on the device: `python benchmarks/precompile_cuda.py --envs ant humanoid hopper
 # cheetah --cache .warp-cache` here, carry .warp-cache with p1, and `export WARP_CACHE_PATH=$PWD/.warp-cache`.
 # Results go to $OUT (what the device tool brings back); runs/ is git-ignored, so it survives
-# between calls while the machine is warm and `train` resumes where it stopped.
+# between calls while the machine is warm and `train` resumes where it stopped. To continue runs in a
+# later session (a fresh machine): unpack the returned ENV_runs.tar.gz in the repo root here (it holds
+# the checkpoints, last.pt included), carry `runs` in a call, and rerun `train` with the same arguments.
+# Time limits: `--time-limit-s` counts training epochs only (start-up and evaluations come on top);
+# the outer `timeout` sends SIGTERM, on which a trainer finishes its epoch, evaluates, checkpoints and
+# writes its summary, so a run stopped by it loses nothing.
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
 OUT=${OUT:-/tmp/gpu_out}; mkdir -p "$OUT" runs
@@ -41,24 +47,32 @@ case "$what" in
         --device cuda:0 --out "$OUT/tp_$e.json" 2>&1 | grep -v -i warn | tail -6
     done ;;
   epochs)
-    timeout 500 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 4 \
+    timeout 500 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 10 \
       --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -10 ;;
+  profile)
+    env=${2:-ant}
+    for opt in adam asam; do
+      timeout 240 python benchmarks/profile_epoch.py --env "$env" --optimizer $opt --device cuda:0 \
+        --out "$OUT/profile_${env}_$opt.json" 2>&1 | grep -v -i warn | tail -18
+    done ;;
   train)
-    env=${2:-ant}; secs=${3:-420}
+    env=${2:-ant}; secs=${3:-380}; epochs=${4:+--epochs $4}
     for s in 0 1 2; do
-      python examples/train_shac.py --env "$env" --seed $s --device cuda:0 --out runs/${env}_shac_s$s \
-        --time-limit-s "$secs" --progress-bar false > runs/${env}_shac_s$s.log 2>&1 &
-      python examples/train_shac_asam.py --env "$env" --rho 0.75 --seed $s --device cuda:0 \
-        --out runs/${env}_asam_s$s --time-limit-s "$secs" --progress-bar false > runs/${env}_asam_s$s.log 2>&1 &
-      python examples/train_ppo.py --env "$env" --seed $s --device cuda:0 --out runs/${env}_ppo_s$s \
-        --time-limit-s "$secs" --progress-bar false > runs/${env}_ppo_s$s.log 2>&1 &
+      timeout -s TERM -k 60 $((secs + 120)) python examples/train_shac.py --env "$env" --seed $s --device cuda:0 \
+        --out runs/${env}_shac_s$s --time-limit-s "$secs" $epochs --progress-bar false > runs/${env}_shac_s$s.log 2>&1 &
+      timeout -s TERM -k 60 $((secs + 120)) python examples/train_shac_asam.py --env "$env" --rho 0.75 --seed $s \
+        --device cuda:0 --out runs/${env}_asam_s$s --time-limit-s "$secs" $epochs --progress-bar false \
+        > runs/${env}_asam_s$s.log 2>&1 &
+      timeout -s TERM -k 60 $((secs + 120)) python examples/train_ppo.py --env "$env" --seed $s --device cuda:0 \
+        --out runs/${env}_ppo_s$s --time-limit-s "$secs" --eval-interval 10 --progress-bar false \
+        > runs/${env}_ppo_s$s.log 2>&1 &
     done
     wait
-    tar czf "$OUT/${env}_runs.tar.gz" --exclude='last.pt' runs/${env}_* ;;
+    tar czf "$OUT/${env}_runs.tar.gz" runs/${env}_* ;;  # checkpoints included: a later session can resume
   study)
-    env=${2:-ant}
+    env=${2:-ant}; rollouts=${3:-100}
     p() { ls runs/${env}_$1_s*/checkpoints/best_policy.pt | paste -sd, -; }
-    timeout 560 python -m torchrl_shac.evaluation --env "$env" --out "$OUT/study_$env" --rollouts 50 \
+    timeout 560 python -m torchrl_shac.evaluation --env "$env" --out "$OUT/study_$env" --rollouts "$rollouts" \
       --device cuda:0 --no-progress-bar --policy "SHAC=$(p shac)" --policy "SHAC-ASAM=$(p asam)" \
       --policy "PPO=$(p ppo)" 2>&1 | grep -v -i warn | tail -5
     tar czf "$OUT/study_$env.tar.gz" -C "$OUT" "study_$env" ;;

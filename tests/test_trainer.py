@@ -163,5 +163,32 @@ def test_main_job_learns_cartpole(tmp_path):
     assert final > 0.4 * init, (init, final)
 
 
+def test_sigterm_checkpoints_summarises_and_resumes(tmp_path):
+    """A SIGTERM (``timeout``, a scheduler) ends the run after the current epoch with an evaluation,
+    a checkpoint and a summary; rerunning the command resumes from there."""
+    import os
+    import signal
+    import threading
+
+    trainer = SHACTrainer(_cfg(tmp_path, epochs=10_000, checkpoint_interval=10_000))
+    original = trainer.train_epoch
+
+    def epoch_then_signal():
+        metrics = original()
+        if trainer.epoch == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return metrics
+
+    trainer.train_epoch = epoch_then_signal
+    previous = signal.getsignal(signal.SIGTERM)
+    summary = trainer.train()
+    assert threading.current_thread() is threading.main_thread()
+    assert signal.getsignal(signal.SIGTERM) is previous, "the handler is restored"
+    assert summary["epochs"] == 3 and summary["target_epochs"] == 10_000
+    assert summary["final_eval_reward"] is not None
+    resumed = SHACTrainer(_cfg(tmp_path, epochs=5)).train()
+    assert resumed["epochs"] == 5 and resumed["initial_eval_reward"] == summary["initial_eval_reward"]
+
+
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])

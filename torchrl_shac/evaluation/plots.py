@@ -59,19 +59,26 @@ def plot_heatmaps(
     title: str = "",
     path: str | Path,
 ) -> Path:
-    """Side-by-side heatmaps of mean reward over ``(ke, kd)`` (rows ke, columns kd), one colour scale."""
+    """Side-by-side heatmaps of mean reward over ``(ke, kd)`` (rows ke, columns kd), one colour scale,
+    each cell annotated with its value."""
     names = list(grids)
     vmin = min(float(g.min()) for g in grids.values())
     vmax = max(float(g.max()) for g in grids.values())
-    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6), dpi=150, squeeze=False)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6), dpi=150, squeeze=False, sharey=True)
     im = None
-    for ax, name in zip(axes[0], names):
-        im = ax.imshow(grids[name].float().cpu().numpy(), origin="lower", aspect="auto", vmin=vmin, vmax=vmax,
-                       cmap="viridis")
+    for i, (ax, name) in enumerate(zip(axes[0], names)):
+        grid = grids[name].float().cpu().numpy()
+        im = ax.imshow(grid, origin="lower", aspect="auto", vmin=vmin, vmax=vmax, cmap="viridis")
+        mid = 0.5 * (vmin + vmax)
+        for r in range(grid.shape[0]):
+            for c in range(grid.shape[1]):
+                ax.text(c, r, f"{grid[r, c]:.0f}", ha="center", va="center", fontsize=6,
+                        color="white" if grid[r, c] < mid else "black")
         ax.set_xticks(range(len(kd)), [f"{v:.2g}" for v in kd], rotation=45)
         ax.set_yticks(range(len(ke)), [f"{v:.2g}" for v in ke])
         ax.set_xlabel("contact damping $k_d$")
-        ax.set_ylabel("contact stiffness $k_e$")
+        if i == 0:
+            ax.set_ylabel("contact stiffness $k_e$")
         ax.set_title(name)
     fig.colorbar(im, ax=axes[0].tolist(), label="average episode reward")
     if title:

@@ -39,7 +39,9 @@ class RunConfig:
     """Resume from ``out_dir/checkpoints/last.pt`` if it exists."""
     time_limit_s: float | None = None
     """Stop (evaluate, checkpoint, write the summary) once the training wall clock passes this many
-    seconds; rerunning the same command resumes. ``None``: no limit."""
+    seconds; rerunning the same command resumes. ``None``: no limit. The clock counts the training
+    epochs only: start-up and evaluations come on top, so under an outer limit (a job scheduler,
+    ``timeout``) leave room for them — or rely on ``SIGTERM``, on which a trainer stops the same way."""
     progress_bar: bool = True
     """Show a tqdm progress bar with reward and env-steps/s."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)

@@ -4,14 +4,19 @@ A trainer (:class:`~torchrl_shac.trainers.SHACTrainer`, :class:`~torchrl_shac.tr
 subclasses :class:`TrainingLoop` and provides ``train_epoch()``, ``evaluate()``, ``state_dict()`` /
 ``load_state_dict()``, ``save()`` and ``_save_best(reward)``; the loop does the rest: resume,
 periodic evaluation, logging, checkpoints, the wall-clock budget, the progress bar and
-``summary.json``.
+``summary.json``. A ``SIGTERM`` (what ``timeout``, Slurm and most job schedulers send) ends the run
+like the wall-clock budget does: the current epoch finishes, then an evaluation, a checkpoint and
+the summary are written, and rerunning the command resumes.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import signal
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -136,12 +141,16 @@ class TrainingLoop:
             if isinstance(v, (int, float)) and math.isfinite(v):
                 self.logger.log_scalar(k, v, step=self.env_steps)
 
+    _stop_requested: bool = False
+
     def _out_of_time(self) -> bool:
-        """Whether ``time_limit_s`` has passed (decided on rank 0 and shared, so all ranks stop together)."""
+        """Whether ``time_limit_s`` has passed or a ``SIGTERM`` asked to stop (decided on rank 0 and
+        shared, so all ranks stop together)."""
         limit = self.config.time_limit_s
-        if limit is None:
+        if limit is None and not self._stop_requested and not self.dist.enabled:
             return False
-        flag = torch.tensor([float(self.wall_clock >= limit)], device=self.device)
+        stop = self._stop_requested or (limit is not None and self.wall_clock >= limit)
+        flag = torch.tensor([float(stop)], device=self.device)
         if self.dist.enabled:
             torch.distributed.broadcast(flag, src=0)
         return bool(flag.item())
@@ -153,8 +162,29 @@ class TrainingLoop:
         """Whether a KeyboardInterrupt may checkpoint (a collective save could hang one rank)."""
         return not self.dist.enabled
 
+    @contextlib.contextmanager
+    def _stop_on_sigterm(self):
+        """While training, a ``SIGTERM`` sets a flag that ends the run after the current epoch
+        (see the module docstring); the previous handler is restored afterwards."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def request_stop(signum, frame):
+            self._stop_requested = True
+
+        previous = signal.signal(signal.SIGTERM, request_stop)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+
     def train(self) -> dict[str, Any]:
         """Run (or resume) the configured epochs; return and write ``out_dir/summary.json``."""
+        with self._stop_on_sigterm():
+            return self._train()
+
+    def _train(self) -> dict[str, Any]:
         cfg = self.config
         if cfg.resume and self.checkpoint_path.is_file():
             self.load_state_dict(load_checkpoint(self.checkpoint_path, map_location=self.device))
