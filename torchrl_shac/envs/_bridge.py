@@ -52,13 +52,18 @@ def warp_view(t: torch.Tensor, grad: torch.Tensor | None = None) -> wp.array:
     return a
 
 
-def to_warp(t: torch.Tensor, requires_grad: bool) -> wp.array:
-    """Zero-copy flat float32 Warp view of a tensor (detached; contiguous copy if needed), with a
-    zero-filled gradient buffer when ``requires_grad``."""
+def flat_float32(t: torch.Tensor) -> torch.Tensor:
+    """``t`` detached, float32, contiguous and flat (no copy when it already is)."""
     t = t.detach()
     if t.dtype != torch.float32:
         t = t.to(torch.float32)
-    t = t.contiguous().reshape(-1)
+    return t.contiguous().view(-1)
+
+
+def to_warp(t: torch.Tensor, requires_grad: bool) -> wp.array:
+    """Zero-copy flat float32 Warp view of a tensor (detached; contiguous copy if needed), with a
+    zero-filled gradient buffer when ``requires_grad``."""
+    t = flat_float32(t)
     return warp_view(t, torch.zeros_like(t) if requires_grad else None)
 
 

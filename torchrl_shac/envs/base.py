@@ -44,7 +44,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_shac.envs._bridge import WarpStepFunction, warp_view
+from torchrl_shac.envs._bridge import WarpStepFunction, flat_float32, warp_view
 
 __all__ = ["WarpEnv"]
 
@@ -313,7 +313,7 @@ class WarpEnv(EnvBase):
             flags[1 + len(states):] = [record and bool(f) for f in needs_grad[1 + len(states):]]
         dims = {**self._state_dims, **self._aux_dims}
         n = self.num_envs
-        ins = [_flat32(t) for t in (action, *states, *params)]
+        ins = [flat_float32(t) for t in (action, *states, *params)]
         # the outputs, and (when recording) one zero-filled buffer holding every gradient of the step
         outs = [torch.empty((n, d), dtype=torch.float32, device=self.device) for d in dims.values()]
         grads: list[torch.Tensor | None] = [None] * (n_in + len(outs))
@@ -492,14 +492,6 @@ class WarpEnv(EnvBase):
             f"{type(self).__name__}(num_envs={self.num_envs}, device={self.device}, "
             f"requires_grad={self.requires_grad}, episode_length={self.episode_length})"
         )
-
-
-def _flat32(t: torch.Tensor) -> torch.Tensor:
-    """``t`` detached, float32, contiguous and flat (no copy when it already is)."""
-    t = t.detach()
-    if t.dtype != torch.float32:
-        t = t.to(torch.float32)
-    return t.contiguous().view(-1)
 
 
 def per_world_param(
