@@ -72,11 +72,12 @@ def _world_finite(t: torch.Tensor) -> torch.Tensor:
 
 
 class WarpStepFunction(torch.autograd.Function):
-    """``(action, *state, *params) -> (*next_state)`` through the env's Warp kernels.
+    """``(action, *state, *params) -> (*next_state, *aux, finite)`` through the env's Warp kernels.
 
     The positional layout is given by ``env.state_keys`` (inputs and outputs) followed by
-    ``env.param_keys`` (inputs only) and ``env.aux_keys`` (outputs only). ``ctx.nonfinite``
-    marks worlds whose forward produced a non-finite state; their gradients are zero.
+    ``env.param_keys`` (inputs only) and ``env.aux_keys`` (outputs only); the last output, not
+    differentiable, is ``True`` for the worlds whose outputs are all finite. Worlds whose forward
+    produced a non-finite output (``ctx.nonfinite``) get zero gradients.
     """
 
     @staticmethod
@@ -88,6 +89,7 @@ class WarpStepFunction(torch.autograd.Function):
         outs = env._simulate_tensors(action, states, params, tape_holder=ctx if record else None, needs_grad=needs)
         ctx.env = env
         ctx.shapes = [action.shape] + [t.shape for t in tensors]
+        ctx.mark_non_differentiable(outs[-1])
         return outs
 
     @staticmethod
@@ -99,7 +101,7 @@ class WarpStepFunction(torch.autograd.Function):
                 "pass retain_graph=False and re-simulate if you need a second backward."
             )
         with ctx.env.torch_stream():
-            for arr, g in zip(ctx.out_arrays, grad_outputs):
+            for arr, g in zip(ctx.out_arrays, grad_outputs[:-1]):  # the last output is the finite mask
                 if g is not None:
                     arr.grad._tensor.copy_(g.reshape(-1))
             tape.backward()

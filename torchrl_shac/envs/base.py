@@ -302,6 +302,9 @@ class WarpEnv(EnvBase):
     ) -> tuple[torch.Tensor, ...]:
         """Run :meth:`_simulate` on tensors; with ``tape_holder`` record a tape on it.
 
+        Returns the outputs (state, then auxiliary arrays, each ``[num_envs, dim]``) followed by a
+        bool ``[num_envs]`` that is ``True`` where all of a world's outputs are finite.
+
         ``needs_grad`` (one flag per input: action, states, params) drops the Warp gradient
         buffers of the physics parameters whose gradients autograd did not ask for (the action
         and the states get one whenever the call is recorded, see :meth:`_simulate`).
@@ -337,9 +340,10 @@ class WarpEnv(EnvBase):
                 tape_holder.out_arrays = list(s_out.values())
             else:
                 self._simulate(a_wp, s_in, p_in, s_out)
+        finite = self._finite_worlds(outs)
         if record:
-            tape_holder.nonfinite = ~self._finite_worlds(outs)
-        return tuple(outs)
+            tape_holder.nonfinite = ~finite
+        return (*outs, finite)
 
     def torch_stream(self):
         """A context in which Warp launches on torch's current CUDA stream (no-op on the CPU).
@@ -353,10 +357,11 @@ class WarpEnv(EnvBase):
 
     @staticmethod
     def _finite_worlds(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
-        ok = torch.ones(tensors[0].shape[0], dtype=torch.bool, device=tensors[0].device)
-        for t in tensors:
-            ok &= torch.isfinite(t.reshape(t.shape[0], -1)).all(-1)
-        return ok
+        """``True`` for the worlds whose entries in all ``tensors`` (each ``[num_envs, ...]``) are
+        finite; three ops whatever the number of tensors (a step launches ~35 in all)."""
+        n = tensors[0].shape[0]
+        rows = tensors[0].reshape(n, -1) if len(tensors) == 1 else torch.cat([t.reshape(n, -1) for t in tensors], 1)
+        return torch.isfinite(rows).all(-1)
 
     def _count_nonfinite_grad(self, n: torch.Tensor) -> None:
         self._nonfinite_grads += n
@@ -383,18 +388,17 @@ class WarpEnv(EnvBase):
         inputs = (action, *states, *params)
         grad_path = self.requires_grad and torch.is_grad_enabled() and any(t.requires_grad for t in inputs)
         if grad_path:
-            outs = WarpStepFunction.apply(self, *inputs)
+            *outs, ok = WarpStepFunction.apply(self, *inputs)
         else:
             with torch.no_grad():
-                outs = self._simulate_tensors(action, states, params)
+                *outs, ok = self._simulate_tensors(action, states, params)
         n_state = len(self._state_dims)
-        ok = self._finite_worlds(outs)
         next_state = dict(zip(self._state_dims, outs[:n_state]))
         aux = dict(zip(self._aux_dims, outs[n_state:]))
         # no host sync on the hot path: the masks are applied unconditionally (cheap, elementwise)
         keep = ok.unsqueeze(-1)
         next_state = {k: torch.where(keep, v, s.detach()) for (k, v), s in zip(next_state.items(), states)}
-        aux = {k: torch.where(keep, v, torch.zeros_like(v)) for k, v in aux.items()}
+        aux = {k: torch.where(keep, v, 0.0) for k, v in aux.items()}
         param_map = dict(zip(self._nominal_params, params))
         self._last_params = param_map
         full = {**next_state, **aux}
@@ -403,8 +407,8 @@ class WarpEnv(EnvBase):
         ok = ok & torch.isfinite(obs).all(-1) & torch.isfinite(reward)
         bad = ~ok
         self._nonfinite_resets += bad.sum()
-        obs = torch.where(bad.unsqueeze(-1), torch.zeros_like(obs), obs)
-        reward = torch.where(bad, torch.zeros_like(reward), reward)
+        obs = torch.where(bad.unsqueeze(-1), 0.0, obs)
+        reward = torch.where(bad, 0.0, reward)
         if self.early_termination:
             terminated = self._compute_terminated(obs, full)
         else:
