@@ -9,6 +9,7 @@
 #   bash benchmarks/gpu_suite.sh throughput   # issue 3: env-steps/s, all envs, 64..4096 worlds
 #   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM (10-epoch means)
 #   bash benchmarks/gpu_suite.sh train ant 380 [EPOCHS]  # issue 4/6: 3 seeds x {SHAC, SHAC-ASAM, PPO}, time-limited
+#                                             (ALGOS="shac asam looksam ppo" adds LookSAM-ASAM)
 #   bash benchmarks/gpu_suite.sh study ant [ROLLOUTS]    # issue 6: sweeps + sharpness + report on the trained policies
 # Optional, to skip NVRTC on the device: `python benchmarks/precompile_cuda.py --envs ant humanoid hopper
 # cheetah --cache .warp-cache` here, carry .warp-cache with p1, and `export WARP_CACHE_PATH=$PWD/.warp-cache`.
@@ -55,26 +56,32 @@ case "$what" in
       timeout 240 python benchmarks/profile_epoch.py --env "$env" --optimizer $opt --device cuda:0 \
         --out "$OUT/profile_${env}_$opt.json" 2>&1 | grep -v -i warn | tail -18
     done ;;
-  train)
-    env=${2:-ant}; secs=${3:-380}; epochs=${4:+--epochs $4}
+  train)  # ALGOS (default "shac asam ppo"; also "looksam") picks the algorithms, 3 seeds each
+    env=${2:-ant}; secs=${3:-380}; epochs=${4:+--epochs $4}; lim="timeout -s TERM -k 60 $((secs + 120))"
+    common="--env $env --device cuda:0 --time-limit-s $secs --progress-bar false"
     for s in 0 1 2; do
-      timeout -s TERM -k 60 $((secs + 120)) python examples/train_shac.py --env "$env" --seed $s --device cuda:0 \
-        --out runs/${env}_shac_s$s --time-limit-s "$secs" $epochs --progress-bar false > runs/${env}_shac_s$s.log 2>&1 &
-      timeout -s TERM -k 60 $((secs + 120)) python examples/train_shac_asam.py --env "$env" --rho 0.75 --seed $s \
-        --device cuda:0 --out runs/${env}_asam_s$s --time-limit-s "$secs" $epochs --progress-bar false \
-        > runs/${env}_asam_s$s.log 2>&1 &
-      timeout -s TERM -k 60 $((secs + 120)) python examples/train_ppo.py --env "$env" --seed $s --device cuda:0 \
-        --out runs/${env}_ppo_s$s --time-limit-s "$secs" --eval-interval 10 --progress-bar false \
-        > runs/${env}_ppo_s$s.log 2>&1 &
+      for a in ${ALGOS:-shac asam ppo}; do
+        case $a in
+          shac) cmd="examples/train_shac.py $common $epochs" ;;
+          asam) cmd="examples/train_shac_asam.py $common $epochs --rho 0.75" ;;
+          looksam) cmd="examples/train_shac_asam.py $common $epochs --rho 0.75 --optimizer looksam" ;;
+          ppo) cmd="examples/train_ppo.py $common --eval-interval 10" ;;
+        esac
+        $lim python $cmd --seed $s --out runs/${env}_${a}_s$s > runs/${env}_${a}_s$s.log 2>&1 &
+      done
     done
     wait
     tar czf "$OUT/${env}_runs.tar.gz" runs/${env}_* ;;  # checkpoints included: a later session can resume
-  study)
+  study)  # every algorithm with trained policies under runs/ENV_*
     env=${2:-ant}; rollouts=${3:-100}
-    p() { ls runs/${env}_$1_s*/checkpoints/best_policy.pt | paste -sd, -; }
+    declare -A label=([shac]=SHAC [asam]=SHAC-ASAM [looksam]=LookSAM-ASAM [ppo]=PPO)
+    args=()
+    for a in shac asam looksam ppo; do
+      ps=$(ls runs/${env}_${a}_s*/checkpoints/best_policy.pt 2>/dev/null | paste -sd, -)
+      [ -n "$ps" ] && args+=(--policy "${label[$a]}=$ps")
+    done
     timeout 560 python -m torchrl_shac.evaluation --env "$env" --out "$OUT/study_$env" --rollouts "$rollouts" \
-      --device cuda:0 --no-progress-bar --policy "SHAC=$(p shac)" --policy "SHAC-ASAM=$(p asam)" \
-      --policy "PPO=$(p ppo)" 2>&1 | grep -v -i warn | tail -5
+      --device cuda:0 --no-progress-bar "${args[@]}" 2>&1 | grep -v -i warn | tail -5
     tar czf "$OUT/study_$env.tar.gz" -C "$OUT" "study_$env" ;;
   *) echo "unknown step $what" >&2; exit 2 ;;
 esac
