@@ -49,7 +49,7 @@ extensions = [
 
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 root_doc = "index"
-exclude_patterns = ["_build", "**/__pycache__", "README.md", "build.sh"]
+exclude_patterns = ["_build", "**/__pycache__", "README.md", "build.sh", "data/**"]  # data/: raw results, not pages
 templates_path: list[str] = []
 
 # ------------------------------------------------------------------ MyST
