@@ -10,15 +10,18 @@
 3. Writes every figure, ``results.json`` and ``report.md`` (with the training-time table) to
    ``--out``.
 
-``--quick`` shrinks everything (few epochs, few rollouts) to check the pipeline on a CPU.
+``--jobs N`` trains up to N runs at once (they share the device; a GPU running the paper's small
+SHAC batches is mostly idle, so this multiplies the throughput). ``--quick`` shrinks everything (few epochs, few rollouts) to check the pipeline on a CPU.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from torchrl_shac.evaluation import plot_curves, robustness_study
@@ -28,17 +31,53 @@ from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sw
 HERE = Path(__file__).resolve().parent
 
 
-def run(script: str, out: Path, args: list[str]) -> dict:
-    """Run a training example unless its summary says it is finished; return the summary."""
+def finished(out: Path) -> dict | None:
+    """The run's summary if it says the run is finished, else ``None``."""
     summary = out / "summary.json"
     if summary.is_file():
         s = json.loads(summary.read_text())
         if s.get("epochs", 0) >= s.get("target_epochs", s.get("epochs", 0)):
             return s
-    cmd = [sys.executable, str(HERE / script), *args, "--out", str(out), "--progress-bar", "false"]
-    print("+", " ".join(cmd), flush=True)
-    subprocess.run(cmd, check=True)
-    return json.loads(summary.read_text())
+    return None
+
+
+def run_all(jobs: list[tuple[str, Path, list[str]]], max_parallel: int) -> list[dict]:
+    """Run the training examples ``(script, out_dir, args)`` whose summaries are missing or
+    unfinished, at most ``max_parallel`` at a time (one device can run several: the small SHAC
+    worlds leave a GPU mostly idle); return every job's summary, in order.
+
+    A ``SIGTERM`` or ``Ctrl-C`` reaches the running trainers, which checkpoint and stop; rerunning
+    resumes them.
+    """
+    pending = [(i, script, out, args) for i, (script, out, args) in enumerate(jobs) if finished(out) is None]
+    running: list[tuple[subprocess.Popen, list[str]]] = []
+    failed: list[str] = []
+
+    def interrupted(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupted)
+    try:
+        while pending or running:
+            while pending and len(running) < max_parallel:
+                _, script, out, args = pending.pop(0)
+                cmd = [sys.executable, str(HERE / script), *args, "--out", str(out), "--progress-bar", "false"]
+                print("+", " ".join(cmd), flush=True)
+                running.append((subprocess.Popen(cmd), cmd))
+            time.sleep(0.5)
+            for proc, cmd in [r for r in running if r[0].poll() is not None]:
+                running.remove((proc, cmd))
+                if proc.returncode != 0:
+                    failed.append(" ".join(cmd))
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        for proc, _ in running:  # interrupted: let the trainers checkpoint
+            proc.send_signal(signal.SIGTERM)
+        for proc, _ in running:
+            proc.wait()
+    if failed:
+        raise RuntimeError("training failed (rerun to resume):\n  " + "\n  ".join(failed))
+    return [json.loads((out / "summary.json").read_text()) for _, out, _ in jobs]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -53,7 +92,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--ppo-epochs", type=int, default=None, help="PPO epochs (default: the PPO config's)")
     p.add_argument("--rollouts", type=int, default=100)
     p.add_argument("--quick", action="store_true", help="a tiny end-to-end check of the pipeline")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="training runs at once (on one H200, 9 concurrent Ant runs each took 2x the time of "
+                        "one alone: ~4x the throughput; see docs/results.md section 6)")
     args = p.parse_args(argv)
+    if args.jobs < 1:
+        p.error(f"--jobs must be >= 1, got {args.jobs}")
     out = Path(args.out or f"runs/paper_{args.env}")
     common = ["--env", args.env, "--device", args.device]
     extra, ppo_extra = [], []
@@ -73,18 +117,24 @@ def main(argv: list[str] | None = None) -> None:
         f"SHAC-ASAM (rho={args.rho:g})": ("train_shac_asam.py", [*extra, "--rho", str(args.rho)]),
         "PPO": ("train_ppo.py", ppo_extra),
     }
+    jobs: list[tuple[str, Path, list[str]]] = []
+    labels: list[str] = []
     for label, (script, a) in algos.items():
         tag = label.split(" ")[0].lower()
         for seed in range(args.seeds):
             d = out / "train" / f"{tag}_s{seed}"
-            s = run(script, d, [*common, "--seed", str(seed), *a])
-            summaries.setdefault(label, []).append(s)
+            jobs.append((script, d, [*common, "--seed", str(seed), *a]))
+            labels.append(label)
             runs.setdefault(label, []).append(d / "checkpoints" / "best_policy.pt")
     rho_runs: dict[str, list[Path]] = {}
     for rho in args.rho_sweep:
         d = out / "train" / f"asam_rho{rho:g}_s0"
-        run("train_shac_asam.py", d, [*common, "--seed", "0", *extra, "--rho", str(rho)])
+        jobs.append(("train_shac_asam.py", d, [*common, "--seed", "0", *extra, "--rho", str(rho)]))
+        labels.append("")
         rho_runs[f"rho={rho:g}"] = [d / "checkpoints" / "best_policy.pt"]
+    for label, s in zip(labels, run_all(jobs, args.jobs)):
+        if label:
+            summaries.setdefault(label, []).append(s)
 
     max_steps = 50 if args.quick else None
     results = robustness_study(args.env, runs, out, rollouts=args.rollouts, device=args.device,

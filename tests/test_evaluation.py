@@ -133,7 +133,7 @@ def test_reproduce_paper_quick_end_to_end(tmp_path):
     root = Path(__file__).resolve().parents[1]
     out = tmp_path / "paper"
     cmd = [sys.executable, str(root / "examples" / "reproduce_paper.py"), "--env", "cartpole_swingup", "--quick",
-           "--seeds", "1", "--rho-sweep", "0.5", "--out", str(out)]
+           "--seeds", "1", "--rho-sweep", "0.5", "--out", str(out), "--jobs", "2"]
     subprocess.run(cmd, check=True, cwd=root, capture_output=True, timeout=900)
     report = (out / "report.md").read_text()
     for section in ["Reward vs action noise", "Measured sharpness", "rho sweep", "Training time", "PPO", "SHAC-ASAM"]:
@@ -143,6 +143,20 @@ def test_reproduce_paper_quick_end_to_end(tmp_path):
     # a second call finds every run finished and retrains nothing
     done = subprocess.run(cmd, check=True, cwd=root, capture_output=True, text=True, timeout=900)
     assert "train_shac" not in done.stdout
+
+
+def test_reproduce_paper_reports_failed_runs(tmp_path):
+    """A training run that fails is named in the error (the others still run)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "reproduce_paper.py"
+    spec = importlib.util.spec_from_file_location("reproduce_paper", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    jobs = [("train_shac.py", tmp_path / "bad", ["--env", "cartpole_swingup", "--num-envs", "0"])]
+    with pytest.raises(RuntimeError, match="num-envs 0"):
+        mod.run_all(jobs, 2)
 
 
 if __name__ == "__main__":
