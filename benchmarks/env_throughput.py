@@ -117,6 +117,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
                    help="solvers to measure for the locomotion envs (where supported)")
     p.add_argument("--kernel-times", action="store_true",
                    help="on CUDA, also record the GPU time per control step of each Warp kernel")
+    p.add_argument("--block-dims", nargs="+", type=int, default=None,
+                   help="CUDA block sizes of the fused solver's kernel to compare (default: Warp's 256 only); "
+                        "precompile them with benchmarks/precompile_cuda.py --block-dims")
+    p.add_argument("--raw-only", action="store_true", help="measure only the raw loop (and kernel times)")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
     device = torch.device(args.device)
@@ -125,17 +129,24 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for name in args.envs:
         supported = getattr(get_env_class(name), "solvers", None)
         for solver in [s for s in args.solvers if s in supported] if supported else [None]:
-            cases += [(name, solver, n) for n in args.num_envs]
-    for name, solver, n in cases:
+            blocks = (args.block_dims or [None]) if solver == "fused" else [None]
+            cases += [(name, solver, b, n) for b in blocks for n in args.num_envs]
+    for name, solver, block_dim, n in cases:
             kwargs = {} if solver is None else {"solver": solver}
+            if block_dim is not None:
+                kwargs["solver_options"] = {"block_dim": block_dim}
             env = make_env(name, num_envs=n, device=device, seed=0, early_termination=False,
                            episode_length=10**6, **kwargs)
             row = {"env": name, "solver": solver or "-", "num_envs": n, "horizon": args.horizon}
-            row["torchrl_fwd"] = measure(torchrl_window, env, args.horizon, False, args.repeats)
-            row["torchrl_fwd_bwd"] = measure(torchrl_window, env, args.horizon, True, args.repeats)
+            if block_dim is not None:
+                row["block_dim"] = block_dim
+            nan = float("nan")
+            if not args.raw_only:
+                row["torchrl_fwd"] = measure(torchrl_window, env, args.horizon, False, args.repeats)
+                row["torchrl_fwd_bwd"] = measure(torchrl_window, env, args.horizon, True, args.repeats)
             row["raw_fwd"] = measure(raw_window, env, args.horizon, False, args.repeats)
             row["raw_fwd_bwd"] = measure(raw_window, env, args.horizon, True, args.repeats)
-            row["wrapper_overhead"] = row["raw_fwd_bwd"] / row["torchrl_fwd_bwd"] - 1.0
+            row["wrapper_overhead"] = row["raw_fwd_bwd"] / row.get("torchrl_fwd_bwd", nan) - 1.0
             if args.kernel_times and device.type == "cuda":
                 row["kernel_ms_per_step"] = kernel_times(env, args.horizon)
             rows.append(row)
@@ -148,8 +159,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
           "| wrapper overhead (fwd+bwd) |")
     print("|---|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['env']} | {r['solver']} | {r['num_envs']} | {r['torchrl_fwd']:,.0f} | "
-              f"{r['torchrl_fwd_bwd']:,.0f} | "
+        solver = r["solver"] + (f" (block {r['block_dim']})" if "block_dim" in r else "")
+        print(f"| {r['env']} | {solver} | {r['num_envs']} | {r.get('torchrl_fwd', float('nan')):,.0f} | "
+              f"{r.get('torchrl_fwd_bwd', float('nan')):,.0f} | "
               f"{r['raw_fwd']:,.0f} | {r['raw_fwd_bwd']:,.0f} | {100 * r['wrapper_overhead']:.0f} % |")
     return rows
 

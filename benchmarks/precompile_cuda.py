@@ -21,6 +21,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--envs", nargs="+", default=["ant", "humanoid"])
     p.add_argument("--arch", type=int, default=90)
     p.add_argument("--cache", default=".warp-cache", help="Warp kernel cache directory to compile into")
+    p.add_argument("--block-dims", nargs="+", type=int, default=[0],
+                   help="CUDA block sizes to compile for (0: Warp's default, 256; a module per size)")
     args = p.parse_args(argv)
     os.environ["WARP_CACHE_PATH"] = os.path.abspath(args.cache)  # read when Warp initialises, below
     import warp as wp
@@ -30,10 +32,13 @@ def main(argv: list[str] | None = None) -> None:
 
     for name in args.envs:
         env = make_env(name, num_envs=1, seed=0)
-        module = kernel_module(env.sim.source, cpu=False)  # the source the env built, compiled for CUDA
-        t0 = time.perf_counter()
-        wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
-        print(json.dumps({"env": name, "module": module.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
+        for block_dim in args.block_dims:
+            # the source the env built, compiled for CUDA
+            module = kernel_module(env.sim.source, cpu=False, block_dim=block_dim or None)
+            t0 = time.perf_counter()
+            wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
+            print(json.dumps({"env": name, "block_dim": block_dim or 256, "module": module.__name__,
+                              "compile_s": time.perf_counter() - t0}), flush=True)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,8 @@
    ``--out``.
 
 ``--jobs N`` trains up to N runs at once (they share the device; a GPU running the paper's small
-SHAC batches is mostly idle, so this multiplies the throughput). ``--quick`` shrinks everything (few epochs, few rollouts) to check the pipeline on a CPU.
+SHAC batches is mostly idle, so this multiplies the throughput). ``--quick`` shrinks everything
+(few epochs, few rollouts) to check the pipeline on a CPU.
 """
 
 from __future__ import annotations

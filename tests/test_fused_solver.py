@@ -16,6 +16,7 @@ import pytest
 import torch
 import warp as wp
 from fd_helpers import make_test_env
+from torchrl.envs.utils import step_mdp
 
 from torchrl_shac.envs import make_env
 from torchrl_shac.envs.articulation import ArticulatedSim
@@ -128,6 +129,24 @@ def test_solver_argument_is_validated():
         make_env("ant", num_envs=1, solver="bogus")
     with pytest.raises(ValueError, match="solver='featherstone'"):
         make_env("hopper", num_envs=1, solver="featherstone")
+
+
+def test_solver_options_are_validated_and_block_dim_changes_nothing_on_cpu():
+    with pytest.raises(ValueError, match=r"solver_options \['bogus'\].*takes \['block_dim'\]"):
+        make_env("ant", num_envs=1, solver_options={"bogus": 1})
+    with pytest.raises(ValueError, match="not options of solver='newton'"):
+        make_env("ant", num_envs=1, solver="newton", solver_options={"block_dim": 32})
+    with pytest.raises(ValueError, match="block_dim must be None or an int"):
+        make_env("ant", num_envs=1, solver_options={"block_dim": 0})
+    # on the CPU the block size is a CUDA launch detail: same module, same trajectory
+    a = make_env("ant", num_envs=2, seed=3)
+    b = make_env("ant", num_envs=2, seed=3, solver_options={"block_dim": 32})
+    assert b.sim.block_dim == 32 and a.sim._module is b.sim._module
+    ta, tb = a.reset(), b.reset()
+    for _ in range(3):
+        ta["action"] = tb["action"] = torch.full((2, 8), 0.3)
+        ta, tb = step_mdp(a.step(ta)), step_mdp(b.step(tb))
+    assert torch.equal(ta["state", "joint_q"], tb["state", "joint_q"])
 
 
 def test_unsupported_topology_is_refused():

@@ -148,7 +148,8 @@ class CartpoleSwingUpEnv(WarpEnv):
             q, qd = q_next, qd_next
 
     def _sample_initial_state(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        q = torch.tensor([0.0, math.pi], device=self.device).expand(n, 2) + self.uniform(n, 2, -math.pi / 2, math.pi / 2)
+        start = torch.tensor([0.0, math.pi], device=self.device).expand(n, 2)
+        q = start + self.uniform(n, 2, -math.pi / 2, math.pi / 2)
         qd = self.uniform(n, 2, -0.25, 0.25)
         return {"joint_q": q.contiguous(), "joint_qd": qd}
 

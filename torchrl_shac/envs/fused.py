@@ -705,8 +705,10 @@ def _load_generated(source: str, tag: str, options: dict):
     return module
 
 
-def kernel_module(source: str, *, cpu: bool):
-    """The Python module (a Warp module) of a generated source, for CPU or for CUDA builds.
+def kernel_module(source: str, *, cpu: bool, block_dim: int | None = None):
+    """The Python module (a Warp module) of a generated source, for CPU or for CUDA builds
+    (``block_dim``: CUDA threads per block, Warp's default 256 when ``None``; a module is
+    compiled per block size).
 
     ``benchmarks/precompile_cuda.py`` uses it to compile the CUDA module ahead of time into a
     Warp kernel cache that a GPU machine can then load without compiling.
@@ -715,7 +717,11 @@ def kernel_module(source: str, *, cpu: bool):
     nb = next(int(x.split("=")[1]) for x in head if x.startswith("NB = "))
     nd = next(int(x.split("=")[1]) for x in head if x.startswith("ND = "))
     tag = f"{nb}b{nd}d_{'cpu' if cpu else 'cuda'}"
-    return _load_generated(source, tag, CPU_MODULE_OPTIONS if cpu else CUDA_MODULE_OPTIONS)
+    options = dict(CPU_MODULE_OPTIONS if cpu else CUDA_MODULE_OPTIONS)
+    if block_dim is not None and not cpu:
+        options["block_dim"] = int(block_dim)
+        tag += f"_b{int(block_dim)}"
+    return _load_generated(source, tag, options)
 
 
 class FusedArticulatedSim(ArticulationSolver):
@@ -724,13 +730,25 @@ class FusedArticulatedSim(ArticulationSolver):
     The drop-in alternative to :class:`~torchrl_shac.envs.articulation.ArticulatedSim` (the
     same :class:`~torchrl_shac.envs.articulation.ArticulationSolver` arguments and contract); see
     the module docstring for the method and how it differs.
+
+    Keyword Args:
+        block_dim: CUDA threads per block of the control-step kernel (``None``: Warp's 256; ignored
+            on the CPU). With one thread per world and few worlds, smaller blocks spread the
+            worlds over more streaming multiprocessors, each with its own L1 cache for the
+            kernel's large per-thread stack (measure with ``benchmarks/env_throughput.py
+            --block-dims``). Each value compiles its own CUDA module.
+        **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
-    def __init__(self, template: newton.ModelBuilder, **kwargs) -> None:
+    def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
+        if block_dim is not None and (isinstance(block_dim, bool) or not isinstance(block_dim, int)
+                                      or not 1 <= block_dim <= 1024):
+            raise ValueError(f"block_dim must be None or an int in [1, 1024], got {block_dim!r}.")
         super().__init__(template, **kwargs)
+        self.block_dim = block_dim
         gear, act_offset = kwargs["gear"], self.act_offset
         self.source = generate_kernel_source(template, gear=gear, act_offset=act_offset, implicit=self.implicit_contact)
-        self._module = kernel_module(self.source, cpu=self.device.is_cpu)
+        self._module = kernel_module(self.source, cpu=self.device.is_cpu, block_dim=block_dim)
         self._kernel = self._module.control_step_kernel
         self._scratch: dict[str, wp.array] = {}
 

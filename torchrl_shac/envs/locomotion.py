@@ -28,6 +28,8 @@ from torchrl_shac.envs.fused import FusedArticulatedSim
 
 #: ``solver=`` choices: the fused one-kernel-per-step ABA solver, or Newton's Featherstone kernels
 SOLVERS = ("fused", "newton")
+#: the ``solver_options=`` each solver takes (see its class)
+SOLVER_OPTIONS = {"fused": ("block_dim",), "newton": ()}
 
 __all__ = ["LocomotionEnv", "quat_mul", "quat_rotate", "quat_from_angle_axis"]
 
@@ -125,6 +127,10 @@ class LocomotionEnv(WarpEnv):
             control step (the articulated-body algorithm, all substeps fused); ``"newton"``:
             :class:`~torchrl_shac.envs.articulation.ArticulatedSim`, Newton's Featherstone kernels
             (the reference the fused solver is tested against).
+        solver_options: keyword arguments of the solver class, e.g. ``{"block_dim": 32}`` for the
+            fused solver's CUDA block size (see
+            :class:`~torchrl_shac.envs.fused.FusedArticulatedSim`); checked against
+            ``SOLVER_OPTIONS``.
         implicit_contact: integrate the contact dampers, sticking friction and joint damping
             backward-Euler (default ``True``); ``False`` gives dflex's fully explicit update, whose
             gradients blow up on these robots (see :mod:`torchrl_shac.envs.articulation`).
@@ -157,12 +163,27 @@ class LocomotionEnv(WarpEnv):
     #: the ``solver=`` values this robot supports, the first being the default
     solvers: Sequence[str] = SOLVERS
 
-    def __init__(self, *, implicit_contact: bool = True, solver: str | None = None, **kwargs) -> None:
+    def __init__(
+        self,
+        *,
+        implicit_contact: bool = True,
+        solver: str | None = None,
+        solver_options: Mapping[str, object] | None = None,
+        **kwargs,
+    ) -> None:
         solver = self.solvers[0] if solver is None else solver
         if solver not in self.solvers:
             raise ValueError(f"solver={solver!r}: {type(self).__name__} supports {list(self.solvers)}")
+        options = dict(solver_options or {})
+        allowed = SOLVER_OPTIONS[solver]
+        unknown = sorted(set(options) - set(allowed))
+        if unknown:
+            raise ValueError(
+                f"solver_options {unknown} are not options of solver={solver!r}; it takes {list(allowed)}."
+            )
         self.implicit_contact = bool(implicit_contact)
         self.solver = solver
+        self.solver_options = options
         super().__init__(**kwargs)
 
     def _configure_template(self, builder) -> None:
@@ -173,6 +194,7 @@ class LocomotionEnv(WarpEnv):
         sim_cls = FusedArticulatedSim if self.solver == "fused" else ArticulatedSim
         return sim_cls(
             template,
+            **self.solver_options,
             num_envs=self.num_envs,
             device=self.wp_device,
             substeps=self.substeps,
