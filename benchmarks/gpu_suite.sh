@@ -6,6 +6,7 @@
 #   bash benchmarks/gpu_suite.sh fused        # issue 3/5: fused solver (cold start, throughput, kernel times), epoch times
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
+#   bash benchmarks/gpu_suite.sh graph        # issue 3: CUDA-graph capture of a window: does it work, what it gains
 #   bash benchmarks/gpu_suite.sh train_ant 400  # issue 4: SHAC on Ant, 3 seeds at once, time-limited
 #   bash benchmarks/gpu_suite.sh throughput   # issue 3: env-steps/s, all envs, 64..4096 worlds
 #   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM (10-epoch means)
@@ -40,6 +41,9 @@ case "$what" in
     timeout 540 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
       --block-dims 16 32 64 256 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks.json" \
       2>&1 | grep -v -i warn | tail -36 ;;
+  graph)  # issue 3: can the window be captured in a CUDA graph (raw and through TorchRL), and the gain
+    timeout 400 python benchmarks/graph_capture.py --envs ant humanoid --num-envs 64 --device cuda:0 \
+      --out "$OUT/graph_capture.json" 2>&1 | grep -v -i warn | tail -6 ;;
   train_ant)  # issue 4: SHAC on Ant with the fused solver, 3 seeds at once, time-limited (${2:-400} s)
     for s in 0 1 2; do
       timeout 560 python examples/train_shac.py --env ant --seed $s --device cuda:0 --out runs/ant_fused_shac_s$s \

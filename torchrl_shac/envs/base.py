@@ -138,6 +138,10 @@ class WarpEnv(EnvBase):
         self._last_params: dict[str, torch.Tensor] = {}
         self._generator = torch.Generator(device=dev)
         self._build()
+        if dev.type == "cuda":
+            # what _build uploaded on Warp's own stream is done before any step runs on torch's
+            # stream (torch_stream does not synchronise the two streams at every step)
+            wp.synchronize_device(self.wp_device)
         self._make_specs()
         self._set_seed(seed)
 
@@ -349,11 +353,15 @@ class WarpEnv(EnvBase):
         """A context in which Warp launches on torch's current CUDA stream (no-op on the CPU).
 
         Warp and torch then order their work on one stream, so tensors shared zero-copy are never
-        read before they are written.
+        read before they are written. Entering it does not make torch's stream wait for Warp's own
+        stream (an event record and wait per step, and a dependency a CUDA graph capture cannot
+        take): every Warp launch and allocation of a step happens inside this context, and the
+        env synchronises Warp's stream once after building. Warp work of your own on another
+        stream is yours to synchronise.
         """
         if self.device.type != "cuda":
             return contextlib.nullcontext()
-        return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.device)))
+        return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.device)), sync_enter=False)
 
     @staticmethod
     def _finite_worlds(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
