@@ -16,7 +16,7 @@
 # Optional, to skip NVRTC on the device: `python benchmarks/precompile_cuda.py --envs ant humanoid hopper
 # cheetah --cache .warp-cache` here, carry .warp-cache with p1, and `export WARP_CACHE_PATH=$PWD/.warp-cache`.
 # The block-size variants for `blocks` (`precompile_cuda.py --envs ant humanoid --block-dims 16 32 64 --cache
-# .warp-cache-blocks`, ~10 min here, ~14 MB) do not fit beside p1: carry .warp-cache-blocks in a call of
+# .warp-cache-blocks`, ~10 min here, ~18 MB) do not fit beside p1: carry .warp-cache-blocks in a call of
 # their own and `cp -r .warp-cache-blocks/* .warp-cache/` there.
 # Results go to $OUT (what the device tool brings back); runs/ is git-ignored, so it survives
 # between calls while the machine is warm and `train` resumes where it stopped. To continue runs in a
