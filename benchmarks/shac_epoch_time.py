@@ -2,10 +2,14 @@
 
     python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 10
 
-Each run uses the env's DiffRL configuration (64 worlds, h = 32, the paper's networks), runs two
-warm-up epochs (kernel loading, allocator), then times ``--epochs`` epochs (rollout, backward, the
-ASAM re-simulation where it applies, 16 x 4 critic minibatches, target update). Prints a Markdown
-table with the ratios to SHAC and writes JSON (``--out``).
+Each run uses the env's DiffRL configuration (64 worlds, h = 32, the paper's networks). The three
+trainers of an env are built side by side, each runs two warm-up epochs (kernel loading,
+allocator), then their epochs are timed **interleaved** (SHAC, SHAC-ASAM, LookSAM, SHAC, ...), so
+that a drift of the machine (clocks, other load) falls on all three alike. Each epoch: rollout,
+backward, the ASAM re-simulation where it applies, 16 x 4 critic minibatches, target update. Use a
+multiple of LookSAM's k (5) for ``--epochs``: its ascent runs every k-th epoch. Prints a Markdown
+table with the mean and std of the epoch times and the ratios of the means to SHAC, and writes
+JSON (``--out``, with every epoch's time).
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import statistics
 import tempfile
 import time
 
@@ -24,21 +29,30 @@ OPTIMIZERS = {"SHAC": dict(optimizer="adam"), "SHAC-ASAM": dict(optimizer="asam"
               "LookSAM-ASAM (k=5)": dict(optimizer="looksam", rho=0.75, looksam_k=5)}
 
 
-def time_epochs(env: str, device: str, epochs: int, **overrides) -> float:
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def time_epochs_interleaved(env: str, device: str, epochs: int, configs: dict[str, dict]) -> dict[str, list[float]]:
+    """Per-epoch times (s) of one trainer per ``configs`` entry, timed round-robin."""
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = SHACConfig.for_env(env, device=device, logger="none", progress_bar=False, out_dir=tmp,
-                                 resume=False, eval_interval=0, **overrides)
-        trainer = SHACTrainer(cfg)
-        for _ in range(2):
-            trainer.train_epoch()
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        t0 = time.perf_counter()
+        trainers = {}
+        for label, overrides in configs.items():
+            cfg = SHACConfig.for_env(env, device=device, logger="none", progress_bar=False,
+                                     out_dir=f"{tmp}/{len(trainers)}", resume=False, eval_interval=0, **overrides)
+            trainers[label] = SHACTrainer(cfg)
+            for _ in range(2):
+                trainers[label].train_epoch()
+        times: dict[str, list[float]] = {label: [] for label in trainers}
         for _ in range(epochs):
-            trainer.train_epoch()
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        return (time.perf_counter() - t0) / epochs
+            for label, trainer in trainers.items():
+                _sync(device)
+                t0 = time.perf_counter()
+                trainer.train_epoch()
+                _sync(device)
+                times[label].append(time.perf_counter() - t0)
+        return times
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -51,23 +65,24 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = p.parse_args(argv)
     rows = []
     for env in args.envs:
-        base = None
-        for label, kw in OPTIMIZERS.items():
-            if args.num_envs:
-                kw = {**kw, "num_envs": args.num_envs}
-            t = time_epochs(env, args.device, args.epochs, **kw)
-            base = t if base is None else base
-            row = {"env": env, "algorithm": label, "time_per_epoch_s": t, "ratio_to_shac": t / base,
-                   "env_steps_per_s": SHACConfig.for_env(env, **kw).num_envs * 32 / t}
+        configs = {label: {**kw, **({"num_envs": args.num_envs} if args.num_envs else {})}
+                   for label, kw in OPTIMIZERS.items()}
+        times = time_epochs_interleaved(env, args.device, args.epochs, configs)
+        base = statistics.mean(times["SHAC"])
+        for label, ts in times.items():
+            t = statistics.mean(ts)
+            cfg = SHACConfig.for_env(env, **configs[label])
+            row = {"env": env, "algorithm": label, "time_per_epoch_s": t, "std_s": statistics.pstdev(ts),
+                   "ratio_to_shac": t / base, "env_steps_per_s": cfg.num_envs * cfg.horizon / t, "epoch_times_s": ts}
             rows.append(row)
             print(json.dumps(row), flush=True)
     name = torch.cuda.get_device_name() if args.device.startswith("cuda") else "CPU"
     print(f"\n{name}, {dt.date.today().isoformat()}, torch {torch.__version__}\n")
-    print("| env | algorithm | time per epoch (s) | x SHAC | env-steps/s |")
+    print("| env | algorithm | time per epoch (s), mean ± std | x SHAC | env-steps/s |")
     print("|---|---|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['env']} | {r['algorithm']} | {r['time_per_epoch_s']:.3f} | {r['ratio_to_shac']:.2f} | "
-              f"{r['env_steps_per_s']:,.0f} |")
+        print(f"| {r['env']} | {r['algorithm']} | {r['time_per_epoch_s']:.3f} ± {r['std_s']:.3f} | "
+              f"{r['ratio_to_shac']:.2f} | {r['env_steps_per_s']:,.0f} |")
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"device": name, "date": dt.date.today().isoformat(), "rows": rows}, f, indent=2)

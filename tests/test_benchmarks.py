@@ -1,0 +1,54 @@
+"""The benchmark scripts run (tiny sizes, CPU): GPU time is too scarce to find a broken script there."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", BENCH / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_env_throughput(tmp_path):
+    out = tmp_path / "tp.json"
+    rows = _load("env_throughput").main(["--envs", "cartpole_swingup", "ant", "--solvers", "fused", "--num-envs", "2",
+                                         "--horizon", "2", "--repeats", "1", "--out", str(out)])
+    assert [r["env"] for r in rows] == ["cartpole_swingup", "ant"]
+    assert all(r["raw_fwd_bwd"] > 0 and r["torchrl_fwd_bwd"] > 0 for r in rows)
+    assert len(json.loads(out.read_text())["rows"]) == 2
+    raw = _load("env_throughput").main(["--envs", "ant", "--solvers", "fused", "--num-envs", "2", "--horizon", "2",
+                                        "--repeats", "1", "--block-dims", "32", "--raw-only"])
+    assert raw[0]["block_dim"] == 32 and "torchrl_fwd" not in raw[0]
+
+
+def test_shac_epoch_time(tmp_path):
+    rows = _load("shac_epoch_time").main(["--envs", "cartpole_swingup", "--epochs", "1", "--num-envs", "4",
+                                          "--out", str(tmp_path / "e.json")])
+    assert [r["algorithm"] for r in rows] == ["SHAC", "SHAC-ASAM", "LookSAM-ASAM (k=5)"]
+    assert rows[0]["ratio_to_shac"] == 1.0 and all(len(r["epoch_times_s"]) == 1 for r in rows)
+
+
+def test_profile_epoch(tmp_path):
+    result = _load("profile_epoch").main(["--env", "cartpole_swingup", "--optimizer", "asam", "--epochs", "1",
+                                          "--num-envs", "4", "--out", str(tmp_path / "p.json")])
+    assert set(result["phases_s"]) == {"rollout", "actor_update", "fit_critic", "carry", "other"}
+    assert result["top_cpu"] and result["epoch_s"] > 0
+
+
+def test_first_step_time():
+    rows = _load("first_step_time").main(["--envs", "cartpole_swingup", "--num-envs", "2"])
+    assert rows[0]["first_step_s"] > 0
+
+
+def test_graph_capture_needs_cuda():
+    with pytest.raises(SystemExit, match="needs a CUDA device"):
+        _load("graph_capture").main(["--device", "cpu"])
