@@ -145,6 +145,21 @@ def test_reproduce_paper_quick_end_to_end(tmp_path):
     assert "train_shac" not in done.stdout
 
 
+def test_degradation_is_relative_to_each_algorithms_nominal_cell():
+    from torchrl_shac.evaluation import degradation
+
+    grid = [[50.0, 60.0, 70.0], [80.0, 100.0, 90.0], [40.0, 95.0, 85.0]]
+    results = {"env": "ant", "noise_levels": [0.0, 0.25, 0.5], "friction": [0.25, 0.75, 1.5],
+               "ke": [2e4, 4e4, 8e4], "kd": [5e3, 1e4, 2e4],
+               "algorithms": {"A": {"noise": {"mean": [200.0, 150.0, 100.0]},
+                                    "friction": {"mean": [150.0, 200.0, 190.0]}, "contact": {"mean": grid}},
+                              "B": {"noise": {"mean": [10.0, 10.0, 11.0]}}}}
+    d = degradation(results)  # no "nominal" stored: Ant's class constants (ke 4e4, kd 1e4, mu 0.75)
+    assert d["A"] == pytest.approx({"noise_max": -0.5, "friction_worst": -0.25, "contact_mean": 670 / 900 - 1,
+                                    "contact_worst": -0.6})
+    assert d["B"] == pytest.approx({"noise_max": 0.1})
+
+
 def test_reproduce_paper_reports_failed_runs(tmp_path):
     """A training run that fails is named in the error (the others still run)."""
     import importlib.util

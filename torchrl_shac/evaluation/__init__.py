@@ -8,6 +8,7 @@ from torchrl_shac.evaluation.sharpness import policy_sharpness
 from torchrl_shac.evaluation.study import (
     DEFAULT_CONTACT_FACTORS,
     DEFAULT_FRICTION,
+    degradation,
     robustness_study,
     write_figures_and_report,
 )
@@ -24,6 +25,7 @@ __all__ = [
     "plot_curves",
     "plot_heatmaps",
     "robustness_study",
+    "degradation",
     "write_figures_and_report",
     "DEFAULT_NOISE_LEVELS",
     "DEFAULT_FRICTION",

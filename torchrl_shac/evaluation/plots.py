@@ -58,9 +58,11 @@ def plot_heatmaps(
     *,
     title: str = "",
     path: str | Path,
+    value_format: str = "{:.0f}",
+    label: str = "average episode reward",
 ) -> Path:
     """Side-by-side heatmaps of mean reward over ``(ke, kd)`` (rows ke, columns kd), one colour scale,
-    each cell annotated with its value."""
+    each cell annotated with its value (``value_format``); ``label`` names the colour bar."""
     names = list(grids)
     vmin = min(float(g.min()) for g in grids.values())
     vmax = max(float(g.max()) for g in grids.values())
@@ -72,7 +74,7 @@ def plot_heatmaps(
         mid = 0.5 * (vmin + vmax)
         for r in range(grid.shape[0]):
             for c in range(grid.shape[1]):
-                ax.text(c, r, f"{grid[r, c]:.0f}", ha="center", va="center", fontsize=6,
+                ax.text(c, r, value_format.format(grid[r, c]), ha="center", va="center", fontsize=6,
                         color="white" if grid[r, c] < mid else "black")
         ax.set_xticks(range(len(kd)), [f"{v:.2g}" for v in kd], rotation=45)
         ax.set_yticks(range(len(ke)), [f"{v:.2g}" for v in ke])
@@ -80,7 +82,7 @@ def plot_heatmaps(
         if i == 0:
             ax.set_ylabel("contact stiffness $k_e$")
         ax.set_title(name)
-    fig.colorbar(im, ax=axes[0].tolist(), label="average episode reward")
+    fig.colorbar(im, ax=axes[0].tolist(), label=label)
     if title:
         fig.suptitle(title)
     path = Path(path)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -15,7 +16,8 @@ from torchrl_shac.evaluation.policies import load_policy
 from torchrl_shac.evaluation.sharpness import policy_sharpness
 from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sweep, physics_sweep, summarize
 
-__all__ = ["robustness_study", "write_figures_and_report", "DEFAULT_CONTACT_FACTORS", "DEFAULT_FRICTION"]
+__all__ = ["robustness_study", "write_figures_and_report", "degradation", "DEFAULT_CONTACT_FACTORS",
+           "DEFAULT_FRICTION"]
 
 #: ke and kd are swept as these multiples of the env's nominal values.
 DEFAULT_CONTACT_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -103,7 +105,8 @@ def robustness_study(
     results: dict[str, Any] = {"env": env_name, "rollouts": rollouts, "policies": {a: [str(p) for p in ps]
                                                                                   for a, ps in policies.items()},
                                "noise_levels": list(noise_levels), "friction": list(friction or []) if has_contact
-                               else [], "ke": ke, "kd": kd, "algorithms": {}}
+                               else [], "ke": ke, "kd": kd, "algorithms": {},
+                               "nominal": {k: v for k, v in nominal.items() if k.startswith("contact_")}}
     noise_curves, friction_curves = {}, {}
     for algo, r in raw.items():
         entry: dict[str, Any] = {}
@@ -122,12 +125,64 @@ def robustness_study(
             entry["sharpness"] = {k: sum(d[k] for d in r["sharpness"]) / len(r["sharpness"]) for k in keys}
             entry["sharpness"]["per_policy"] = r["sharpness"]
         results["algorithms"][algo] = entry
+    for algo, d in degradation(results).items():
+        results["algorithms"][algo]["degradation"] = d
     (out / "results.json").write_text(json.dumps(results, indent=2))
     _write_csv(out / f"{env_name}_action_noise.csv", "noise_strength", noise_levels, noise_curves)
     if friction_curves:
         _write_csv(out / f"{env_name}_friction.csv", "contact_mu", friction, friction_curves)
     write_figures_and_report(out)
     return results
+
+
+def _nearest(values: Sequence[float], target: float) -> int:
+    return min(range(len(values)), key=lambda i: abs(math.log(values[i] / target)))
+
+
+def _nominal(results: Mapping[str, Any]) -> dict[str, float]:
+    """The env's nominal contact parameters of a study (from the env class for results written
+    before they were stored)."""
+    nominal = dict(results.get("nominal") or {})
+    if not nominal:
+        cls = get_env_class(results["env"])
+        nominal = {k: getattr(cls, k) for k in ("contact_ke", "contact_kd", "contact_mu") if hasattr(cls, k)}
+    return nominal
+
+
+def degradation(results: Mapping[str, Any]) -> dict[str, dict[str, float]]:
+    """How much each algorithm loses away from the nominal conditions, relative to its own nominal
+    reward (so algorithms at different reward levels compare): ``noise_max`` (the largest action
+    noise vs none), ``friction_worst`` (the worst friction vs the nominal one), ``contact_mean`` and
+    ``contact_worst`` (the (ke, kd) grid's mean and worst cell vs the nominal cell). Each is
+    ``reward / nominal reward - 1``; keys are missing where the study did not run that sweep.
+
+    Examples:
+        >>> r = {"env": "x", "noise_levels": [0.0, 0.5], "friction": [0.5, 1.0], "ke": [1.0, 2.0],
+        ...      "kd": [1.0, 2.0], "nominal": {"contact_ke": 1.0, "contact_kd": 1.0, "contact_mu": 1.0},
+        ...      "algorithms": {"A": {"noise": {"mean": [100.0, 50.0]}, "friction": {"mean": [80.0, 100.0]},
+        ...                           "contact": {"mean": [[100.0, 90.0], [80.0, 70.0]]}}}}
+        >>> {k: round(v, 3) for k, v in degradation(r)["A"].items()}
+        {'noise_max': -0.5, 'friction_worst': -0.2, 'contact_mean': -0.15, 'contact_worst': -0.3}
+    """
+    nominal = _nominal(results)
+    out: dict[str, dict[str, float]] = {}
+    for algo, e in results["algorithms"].items():
+        d: dict[str, float] = {}
+        noise = e["noise"]["mean"]
+        if noise and noise[0]:
+            d["noise_max"] = noise[-1] / noise[0] - 1.0
+        if "friction" in e and results.get("friction") and "contact_mu" in nominal:
+            f = e["friction"]["mean"]
+            ref = f[_nearest(results["friction"], nominal["contact_mu"])]
+            d["friction_worst"] = min(f) / ref - 1.0
+        if "contact" in e and results.get("ke") and "contact_ke" in nominal:
+            grid = torch.tensor(e["contact"]["mean"])
+            ref = float(grid[_nearest(results["ke"], nominal["contact_ke"]),
+                             _nearest(results["kd"], nominal["contact_kd"])])
+            d["contact_mean"] = float(grid.mean()) / ref - 1.0
+            d["contact_worst"] = float(grid.min()) / ref - 1.0
+        out[algo] = d
+    return out
 
 
 def write_figures_and_report(out_dir: str | Path) -> dict[str, Path]:
@@ -160,6 +215,15 @@ def write_figures_and_report(out_dir: str | Path) -> dict[str, Path]:
             figures["contact"] = plot_heatmaps(heat, results["ke"], results["kd"],
                                                title=f"{env}: contact stiffness and damping",
                                                path=out / f"{env}_contact_heatmaps.png")
+            nominal = _nominal(results)
+            if "contact_ke" in nominal:
+                i = _nearest(results["ke"], nominal["contact_ke"])
+                j = _nearest(results["kd"], nominal["contact_kd"])
+                rel = {a: g / g[i, j] for a, g in heat.items()}
+                figures["contact_relative"] = plot_heatmaps(
+                    rel, results["ke"], results["kd"], value_format="{:.2f}", label="reward / nominal reward",
+                    title=f"{env}: contact stiffness and damping, relative to each algorithm's nominal cell",
+                    path=out / f"{env}_contact_heatmaps_relative.png")
     (out / "report.md").write_text(_report(results, figures))
     return figures
 
@@ -200,6 +264,17 @@ def _report(results: dict[str, Any], figures: Mapping[str, Path]) -> str:
     if "contact" in figures:
         lines += ["", "## Reward over contact stiffness and damping", "",
                   f"![contact]({Path(figures['contact']).name})"]
+        if "contact_relative" in figures:
+            lines += ["", f"![contact, relative]({Path(figures['contact_relative']).name})"]
+    deg = degradation(results)
+    names = {"noise_max": f"λ={results['noise_levels'][-1]:g} vs λ=0", "friction_worst": "worst μ vs nominal",
+             "contact_mean": "(ke, kd) grid mean vs nominal", "contact_worst": "worst (ke, kd) vs nominal"}
+    cols = [k for k in names if any(k in d for d in deg.values())]
+    if cols:
+        lines += ["", "## Degradation away from the nominal conditions (relative to each algorithm's nominal reward)",
+                  "", "| algorithm | " + " | ".join(names[k] for k in cols) + " |", "|---|" + "---:|" * len(cols)]
+        for algo, d in deg.items():
+            lines.append(f"| {algo} | " + " | ".join(f"{100 * d[k]:+.0f} %" if k in d else "—" for k in cols) + " |")
     sharp = {a: e["sharpness"] for a, e in results["algorithms"].items() if "sharpness" in e}
     if sharp:
         lines += ["", "## Measured sharpness (actor loss increase in a rho-ball of weights)", "",
