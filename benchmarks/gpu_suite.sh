@@ -3,7 +3,7 @@
 #
 # Stage the wheels first (see ../shared/tools/stage-device-wheels.sh: three calls carrying
 # .device-wheels/p1..p3), then on the warm machine:
-#   bash benchmarks/gpu_suite.sh fused        # issue 3/5: fused solver (cold start, throughput, kernel times), epoch times
+#   bash benchmarks/gpu_suite.sh fused        # issue 3: fused solver (cold start, throughput, kernel times), GPU tests
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
 #   bash benchmarks/gpu_suite.sh graph        # issue 3: CUDA-graph capture of a window: does it work, what it gains
@@ -30,16 +30,12 @@ export PYTHONPATH=/tmp/site:$PWD OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
 OUT=${OUT:-/tmp/gpu_out}; mkdir -p "$OUT" runs
 what=${1:?usage: gpu_suite.sh throughput|epochs|train ENV SECONDS|study ENV}
 case "$what" in
-  fused)  # issue 3: the fused solver at 64..4096 worlds, Newton's path at 64 in the same run; issue 5 epochs
-    timeout 300 python benchmarks/first_step_time.py --envs ant humanoid --device cuda:0 2>&1 | grep -v -i warn \
+  fused)  # issue 3: the fused solver at 64..4096 worlds (cold start, throughput, kernel times), then the GPU tests
+    timeout 120 python benchmarks/first_step_time.py --envs ant humanoid --device cuda:0 2>&1 | grep -v -i warn \
       | tee "$OUT/first_step.jsonl"
-    timeout 280 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
+    timeout 240 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
       --repeats 2 --kernel-times --device cuda:0 --out "$OUT/tp_fused.json" 2>&1 | grep -v -i warn | tail -12
-    timeout 100 python benchmarks/env_throughput.py --envs ant humanoid --solvers newton --num-envs 64 --repeats 1 \
-      --device cuda:0 --out "$OUT/tp_newton.json" 2>&1 | grep -v -i warn | tail -5
-    timeout 150 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 4 \
-      --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -10
-    timeout 50 python -m pytest -q -m gpu tests 2>&1 | tail -3 ;;
+    timeout 200 python -m pytest -q -m gpu tests -p no:cacheprovider 2>&1 | tail -3 ;;  # ~2 min on an H200
   blocks)  # issue 3: the fused kernel's CUDA block size (precompile: precompile_cuda.py --block-dims 16 32 64)
     timeout 540 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
       --block-dims 16 32 64 256 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks.json" \
