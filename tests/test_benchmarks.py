@@ -52,3 +52,30 @@ def test_first_step_time():
 def test_graph_capture_needs_cuda():
     with pytest.raises(SystemExit, match="needs a CUDA device"):
         _load("graph_capture").main(["--device", "cpu"])
+
+
+def test_gpu_suite_calls_existing_scripts_with_existing_flags():
+    """Every ``python benchmarks/X.py`` / ``examples/X.py`` line of gpu_suite.sh names a script that exists
+    and flags its ``--help`` lists, and the script parses (``bash -n``)."""
+    import re
+    import subprocess
+    import sys
+
+    root = BENCH.parent
+    suite = (BENCH / "gpu_suite.sh").read_text()
+    subprocess.run(["bash", "-n", str(BENCH / "gpu_suite.sh")], check=True)
+    joined = suite.replace("\\\n", " ")
+    calls = re.findall(r"python ((?:benchmarks|examples)/\w+\.py)([^;&|>\n]*)", joined)
+    # the train step builds its command lines from `common` and a per-algorithm `cmd`
+    common = re.search(r'common="([^"]*)"', joined).group(1)
+    calls += [(script, f"{args} {common}") for script, args in re.findall(
+        r'cmd="((?:benchmarks|examples)/\w+\.py)([^"]*)"', joined)]
+    assert len(calls) >= 12
+    helps: dict[str, str] = {}
+    for script, args in calls:
+        assert (root / script).is_file(), script
+        if script not in helps:
+            helps[script] = subprocess.run([sys.executable, str(root / script), "--help"], cwd=root, check=True,
+                                           capture_output=True, text=True, timeout=300).stdout
+        for flag in re.findall(r"(--[a-z][a-z-]*)", args):
+            assert flag in helps[script], f"{script} has no {flag}"
