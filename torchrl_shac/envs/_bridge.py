@@ -67,10 +67,6 @@ def to_warp(t: torch.Tensor, requires_grad: bool) -> wp.array:
     return warp_view(t, torch.zeros_like(t) if requires_grad else None)
 
 
-def _world_finite(t: torch.Tensor) -> torch.Tensor:
-    return torch.isfinite(t.reshape(t.shape[0], -1)).all(-1)
-
-
 class WarpStepFunction(torch.autograd.Function):
     """``(action, *state, *params) -> (*next_state, *aux, finite)`` through the env's Warp kernels.
 
@@ -113,16 +109,11 @@ class WarpStepFunction(torch.autograd.Function):
         ctx.tape = None
         ctx.in_arrays = ctx.out_arrays = None
         env = ctx.env
-        bad = ctx.nonfinite.clone()
-        for g in grads:
-            if g is not None:
-                bad |= ~_world_finite(g)
+        present = [g for g in grads if g is not None]
+        bad = ctx.nonfinite | ~env._finite_worlds(present) if present else ctx.nonfinite.clone()
         # unconditional masking: no host sync in the backward pass
         env._count_nonfinite_grad(bad.sum())
         keep = ~bad
-        grads = [
-            None if g is None else torch.where(keep.view(-1, *([1] * (g.dim() - 1))), g, torch.zeros_like(g))
-            for g in grads
-        ]
+        grads = [None if g is None else torch.where(keep.view(-1, *([1] * (g.dim() - 1))), g, 0.0) for g in grads]
         ctx.env = None
         return (None, *grads)

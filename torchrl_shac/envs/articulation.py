@@ -515,6 +515,9 @@ class ArticulationSolver:
             ``dt * kd`` exceeds twice the effective mass at a contact).
     """
 
+    #: keyword arguments a subclass takes beyond these (the envs' ``solver_options``)
+    options: tuple[str, ...] = ()
+
     def __init__(
         self,
         template: newton.ModelBuilder,

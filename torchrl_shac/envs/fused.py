@@ -740,6 +740,10 @@ class FusedArticulatedSim(ArticulationSolver):
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
+    #: keyword arguments beyond :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s (the
+    #: envs' ``solver_options``)
+    options: tuple[str, ...] = ("block_dim",)
+
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
         if block_dim is not None and (isinstance(block_dim, bool) or not isinstance(block_dim, int)
                                       or not 1 <= block_dim <= 1024):

@@ -27,9 +27,8 @@ from torchrl_shac.envs.base import WarpEnv
 from torchrl_shac.envs.fused import FusedArticulatedSim
 
 #: ``solver=`` choices: the fused one-kernel-per-step ABA solver, or Newton's Featherstone kernels
-SOLVERS = ("fused", "newton")
-#: the ``solver_options=`` each solver takes (see its class)
-SOLVER_OPTIONS = {"fused": ("block_dim",), "newton": ()}
+SOLVER_CLASSES: dict[str, type[ArticulationSolver]] = {"fused": FusedArticulatedSim, "newton": ArticulatedSim}
+SOLVERS = tuple(SOLVER_CLASSES)
 
 __all__ = ["LocomotionEnv", "quat_mul", "quat_rotate", "quat_from_angle_axis"]
 
@@ -129,8 +128,8 @@ class LocomotionEnv(WarpEnv):
             (the reference the fused solver is tested against).
         solver_options: keyword arguments of the solver class, e.g. ``{"block_dim": 32}`` for the
             fused solver's CUDA block size (see
-            :class:`~torchrl_shac.envs.fused.FusedArticulatedSim`); checked against
-            ``SOLVER_OPTIONS``.
+            :class:`~torchrl_shac.envs.fused.FusedArticulatedSim`); checked against the solver
+            class's ``options``.
         implicit_contact: integrate the contact dampers, sticking friction and joint damping
             backward-Euler (default ``True``); ``False`` gives dflex's fully explicit update, whose
             gradients blow up on these robots (see :mod:`torchrl_shac.envs.articulation`).
@@ -175,7 +174,7 @@ class LocomotionEnv(WarpEnv):
         if solver not in self.solvers:
             raise ValueError(f"solver={solver!r}: {type(self).__name__} supports {list(self.solvers)}")
         options = dict(solver_options or {})
-        allowed = SOLVER_OPTIONS[solver]
+        allowed = SOLVER_CLASSES[solver].options
         unknown = sorted(set(options) - set(allowed))
         if unknown:
             raise ValueError(
@@ -191,8 +190,7 @@ class LocomotionEnv(WarpEnv):
 
     def _make_sim(self, template, *, act_offset: int) -> ArticulationSolver:
         """The solver chosen by ``solver=`` for ``num_envs`` copies of ``template``."""
-        sim_cls = FusedArticulatedSim if self.solver == "fused" else ArticulatedSim
-        return sim_cls(
+        return SOLVER_CLASSES[self.solver](
             template,
             **self.solver_options,
             num_envs=self.num_envs,
