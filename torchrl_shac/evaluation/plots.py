@@ -68,10 +68,10 @@ def plot_heatmaps(
     vmax = max(float(g.max()) for g in grids.values())
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6), dpi=150, squeeze=False, sharey=True)
     im = None
+    mid = 0.5 * (vmin + vmax)  # dark cells get white text
     for i, (ax, name) in enumerate(zip(axes[0], names)):
         grid = grids[name].float().cpu().numpy()
         im = ax.imshow(grid, origin="lower", aspect="auto", vmin=vmin, vmax=vmax, cmap="viridis")
-        mid = 0.5 * (vmin + vmax)
         for r in range(grid.shape[0]):
             for c in range(grid.shape[1]):
                 ax.text(c, r, value_format.format(grid[r, c]), ha="center", va="center", fontsize=6,
