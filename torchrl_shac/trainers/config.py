@@ -103,6 +103,10 @@ class SHACConfig(RunConfig):
     """Passes over the window's data per epoch when fitting the critic."""
     critic_minibatches: int = 4
     """Minibatches per critic pass (minibatch size = num_envs * horizon / critic_minibatches)."""
+    cuda_graphs: bool = True
+    """On a CUDA device in a single process, capture the critic fit (all its passes and minibatches)
+    in a CUDA graph and replay it each epoch instead of launching ~3,000 small kernels from Python.
+    Ignored on the CPU and under torchrun (eager there)."""
     target_critic_alpha: float = 0.2
     """Polyak factor: target <- alpha * target + (1 - alpha) * critic, once per epoch."""
     grad_norm: float | None = 1.0

@@ -12,7 +12,8 @@ One epoch, top to bottom (``SHACTrainer.train_epoch``):
    noise, same frozen normaliser), and step with that gradient. LookSAM does the second pass
    only every k-th epoch and reuses the sharpness direction in between.
 5. Critic: ``critic_iterations`` passes over ``critic_minibatches`` shuffled minibatches of the
-   unperturbed window's states and targets; then a Polyak update of the target critic.
+   unperturbed window's states and targets (:class:`~torchrl_shac.trainers.critic_fit.CriticFit`,
+   replayed from one CUDA graph on a GPU); then a Polyak update of the target critic.
 6. Update the observation statistics with the window's raw observations.
 
 SHAC's rollout lives inside the update (it must carry gradients), so TorchRL's collectors, which
@@ -41,6 +42,7 @@ from torchrl_shac.objectives import SHACLoss
 from torchrl_shac.optim import ASAM, SAM, LookSAM
 from torchrl_shac.trainers.checkpoint import save_checkpoint
 from torchrl_shac.trainers.config import SHACConfig
+from torchrl_shac.trainers.critic_fit import CriticFit, restore_optimizer_mode, set_group_lr
 from torchrl_shac.trainers.distributed import DistributedContext
 from torchrl_shac.trainers.loop import EpisodeTracker, TrainingLoop, make_logger
 from torchrl_shac.trainers.running_stats import RunningMeanStd
@@ -145,7 +147,14 @@ class SHACTrainer(TrainingLoop):
         self.dist.broadcast_parameters([*self.actor.parameters(), *self.loss.parameters(), *self.loss.buffers()])
         torch.manual_seed(cfg.seed + 7919 * rank)
         self.actor_opt = self._make_actor_optimizer()
-        self.critic_opt = torch.optim.Adam(self.critic_params, lr=cfg.critic_lr, betas=cfg.betas)
+        graph = cfg.cuda_graphs and self.device.type == "cuda" and self.dist.world_size == 1
+        self.critic_opt = torch.optim.Adam(self.critic_params, lr=cfg.critic_lr, betas=cfg.betas, foreach=True,
+                                           capturable=graph)
+        self.critic_fit = CriticFit(
+            self.loss, self.critic_params, self.critic_opt, iterations=cfg.critic_iterations,
+            minibatches=cfg.critic_minibatches, max_grad_norm=cfg.grad_norm, cuda_graph=graph,
+            average_gradients=None if graph else self.dist.average_gradients,
+        )
         name = f"{cfg.env}_{cfg.optimizer}_s{cfg.seed}"
         self.logger = make_logger(cfg.logger, name, self.out_dir, wandb_project=cfg.wandb_project) \
             if self.dist.is_main else None
@@ -214,9 +223,9 @@ class SHACTrainer(TrainingLoop):
         actor_lr = cfg.actor_lr + (cfg.min_lr - cfg.actor_lr) * frac
         critic_lr = cfg.critic_lr + (cfg.min_lr - cfg.critic_lr) * frac
         for g in self.actor_opt.param_groups:
-            g["lr"] = actor_lr
+            set_group_lr(g, actor_lr)
         for g in self.critic_opt.param_groups:
-            g["lr"] = critic_lr
+            set_group_lr(g, critic_lr)
         return actor_lr
 
     def _clip(self, params) -> torch.Tensor:
@@ -267,31 +276,9 @@ class SHACTrainer(TrainingLoop):
         return metrics
 
     def _fit_critic(self, data: TensorDictBase) -> float:
-        """DiffRL's critic fit: ``critic_iterations`` passes over shuffled minibatches of the
-        window. Only the keys the critic reads are indexed, and the loss is read back once (a
-        host sync per minibatch would stall the GPU queue 64 times per epoch)."""
-        cfg = self.config
-        keys = [*self.loss.critic_network.in_keys, self.loss.tensor_keys.value_target]
-        flat = data.select(*keys).reshape(-1)
-        n = flat.shape[0]
-        size = n // cfg.critic_minibatches
-        total = torch.zeros((), device=self.device)
-        for _ in range(cfg.critic_iterations):
-            perm = torch.randperm(n, device=self.device)
-            total = torch.zeros((), device=self.device)
-            for b in range(cfg.critic_minibatches):
-                batch = flat[perm[b * size:(b + 1) * size]]
-                self.critic_opt.zero_grad(set_to_none=True)
-                loss = self.loss.loss_value(batch)
-                loss.backward()
-                for p in self.critic_params:
-                    if p.grad is not None:
-                        torch.nan_to_num_(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
-                self.dist.average_gradients(self.critic_params)
-                self._clip(self.critic_params)
-                self.critic_opt.step()
-                total = total + loss.detach()
-        return float(total) / cfg.critic_minibatches
+        """DiffRL's critic fit (:class:`CriticFit`; one CUDA-graph replay per epoch on a GPU); the
+        loss is read back once."""
+        return float(self.critic_fit(data))
 
     def _carry(self, rollout: TensorDictBase) -> None:
         nxt = step_mdp(rollout[..., -1]).detach()
@@ -376,6 +363,8 @@ class SHACTrainer(TrainingLoop):
         self.loss.load_state_dict(state["loss"])
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
+        restore_optimizer_mode(self.critic_opt, capturable=self.critic_fit.cuda_graph)
+        self.critic_fit.reset()
         self.obs_rms.load_state_dict(state["obs_rms"])
         self._sync_obs_norm()
         self._load_counters(state)
