@@ -159,3 +159,25 @@ def test_reduction_none_gives_per_world_losses():
 
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
+
+
+def test_actor_objective_matches_the_step_by_step_recursion_on_random_episode_ends():
+    loss = _loss()
+    g = torch.Generator().manual_seed(0)
+    n, h = 6, 12
+    reward = torch.randn(n, h, 1, generator=g)
+    value = torch.randn(n, h, 1, generator=g)
+    done = torch.rand(n, h, 1, generator=g) < 0.25
+    term = done & (torch.rand(n, h, 1, generator=g) < 0.5)
+    got = loss._actor_objective(reward, done, term, value)
+    # the recursion of DiffRL's actor loss, one step at a time
+    v = torch.where(term, 0.0, value)
+    disc, total = torch.ones(n, 1), torch.zeros(n, 1)
+    for t in range(h):
+        total = total + disc * reward[:, t]
+        if t == h - 1:
+            total = total + GAMMA * disc * v[:, t]
+        else:
+            total = total + torch.where(done[:, t], GAMMA * disc * v[:, t], 0.0)
+        disc = torch.where(done[:, t], 1.0, disc * GAMMA)
+    torch.testing.assert_close(got, (-total.squeeze(-1) / h).mean(), rtol=1e-5, atol=1e-6)

@@ -277,12 +277,15 @@ class SHACLoss(LossModule):
         boot = done.clone()
         boot[..., -1, :] = True
         value = torch.where(terminated.to(torch.bool), torch.zeros_like(next_value), next_value)
-        disc = torch.ones_like(reward[..., 0, :])
-        total = torch.zeros_like(reward[..., 0, :])
-        for t in range(h):
-            total = total + disc * reward[..., t, :]
-            total = total + torch.where(boot[..., t, :], gamma * disc * value[..., t, :], torch.zeros_like(disc))
-            disc = torch.where(done[..., t, :], torch.ones_like(disc), disc * gamma)
+        # g_t = gamma^(t - start_t), start_t the first step of the episode running at t (0, or one past
+        # the last done before t): a dozen ops whatever h, instead of a loop of 8 per step
+        steps = torch.arange(h, device=reward.device).view(h, 1)
+        after_done = torch.where(done, steps + 1, torch.zeros_like(steps))
+        start = torch.cat([torch.zeros_like(after_done[..., :1, :]), after_done[..., :-1, :]], dim=-2)
+        start = start.cummax(dim=-2).values
+        disc = gamma.to(reward.dtype) ** (steps - start).to(reward.dtype)
+        boot_value = torch.where(boot, gamma * value, torch.zeros_like(value))
+        total = (disc * (reward + boot_value)).sum(-2)
         per_world = -total.squeeze(-1) / h
         return self._reduce(per_world)
 
