@@ -11,7 +11,8 @@
 #   bash benchmarks/gpu_suite.sh throughput   # issue 3: env-steps/s, all envs, 64..4096 worlds
 #   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM (10-epoch means)
 #   bash benchmarks/gpu_suite.sh train ant 380 [EPOCHS]  # issue 4/6: 3 seeds x {SHAC, SHAC-ASAM, PPO}, time-limited
-#                                             (ALGOS="shac asam looksam ppo" adds LookSAM-ASAM)
+#                                             (ALGOS="shac asam looksam ppo" adds LookSAM-ASAM; SEEDS="0 1 2";
+#                                             MPS=1 shares the GPU's SMs between the runs)
 #   bash benchmarks/gpu_suite.sh study ant [ROLLOUTS]    # issue 6: sweeps + sharpness + report on the trained policies
 # Optional, to skip NVRTC on the device: `python benchmarks/precompile_cuda.py --envs ant humanoid hopper
 # cheetah --cache .warp-cache` here, carry .warp-cache with p1, and `export WARP_CACHE_PATH=$PWD/.warp-cache`.
@@ -64,10 +65,17 @@ case "$what" in
       timeout 240 python benchmarks/profile_epoch.py --env "$env" --optimizer $opt --device cuda:0 \
         --out "$OUT/profile_${env}_$opt.json" 2>&1 | grep -v -i warn | tail -18
     done ;;
-  train)  # ALGOS (default "shac asam ppo"; also "looksam") picks the algorithms, 3 seeds each
+  train)  # ALGOS (default "shac asam ppo"; also "looksam") picks the algorithms, 3 seeds each;
+          # MPS=1 starts NVIDIA's multi-process service first, so that the runs' kernels share the GPU's SMs
+          # instead of time-slicing it (a latency-bound 64-world kernel uses a few SMs of 132)
     env=${2:-ant}; secs=${3:-380}; epochs=${4:+--epochs $4}; lim="timeout -s TERM -k 60 $((secs + 120))"
+    if [ "${MPS:-0}" = 1 ]; then
+      export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
+      mkdir -p $CUDA_MPS_PIPE_DIRECTORY $CUDA_MPS_LOG_DIRECTORY
+      nvidia-cuda-mps-control -d && echo "MPS started" || echo "MPS not available: the runs time-slice the GPU"
+    fi
     common="--env $env --device cuda:0 --time-limit-s $secs --progress-bar false"
-    for s in 0 1 2; do
+    for s in ${SEEDS:-0 1 2}; do
       for a in ${ALGOS:-shac asam ppo}; do
         case $a in
           shac) cmd="examples/train_shac.py $common $epochs" ;;
@@ -79,6 +87,7 @@ case "$what" in
       done
     done
     wait
+    [ "${MPS:-0}" = 1 ] && echo quit | nvidia-cuda-mps-control 2>/dev/null
     tar czf "$OUT/${env}_runs.tar.gz" runs/${env}_* ;;  # checkpoints included: a later session can resume
   study)  # every algorithm with trained policies under runs/ENV_*
     env=${2:-ant}; rollouts=${3:-100}
