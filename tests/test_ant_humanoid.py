@@ -21,6 +21,7 @@ from fd_helpers import fd_suite, grad_norm_open_loop, make_test_env
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from torchrl_shac.envs import list_envs, make_env
+from torchrl_shac.envs.locomotion import quat_rotate
 
 ENVS = ["ant", "humanoid"]
 #: FREE root: position (3), quaternion (4), then the joint angles
@@ -74,10 +75,34 @@ def test_start_observation_layout(name):
     assert torch.allclose(obs[13 + 2 * n :], torch.zeros(n))
 
 
+def torch_observation(env, state, action):
+    """The observation formula of ``torchrl_shac.envs.locomotion`` (module docstring) in torch: the
+    reference ``observation_kernel`` is checked against."""
+    q, qd = state["joint_q"], state["joint_qd"]
+    pos, rot = q[:, 0:3], q[:, 3:7]
+    v_com, omega = qd[:, 0:3], qd[:, 3:6]
+    com = torch.as_tensor(env.sim.body_com[0], dtype=torch.float32).expand_as(pos)
+    v_origin = v_com - torch.cross(omega, quat_rotate(rot, com), dim=-1)  # the torso origin's velocity
+    to_target = env._target + env._start_pos - pos
+    to_target = torch.stack([to_target[:, 0], to_target[:, 1], torch.zeros_like(to_target[:, 2])], dim=-1)
+    target_dir = torch.nn.functional.normalize(to_target, dim=-1)
+    up = quat_rotate(rot, torch.tensor([0.0, 0.0, 1.0]).expand_as(pos))
+    heading = quat_rotate(rot, torch.tensor([1.0, 0.0, 0.0]).expand_as(pos))
+    return torch.cat([pos[:, 2:3], rot, v_origin, omega, q[:, 7:], env.joint_vel_obs_scaling * qd[:, 6:],
+                      up[:, 2:3], (heading * target_dir).sum(-1, keepdim=True), action], dim=-1)
+
+
+def test_reset_observation_is_the_kernel_formula():
+    env = make_test_env("ant", num_envs=5, seed=2)
+    td = env.reset()
+    zero = torch.zeros(5, env.action_dim)
+    assert torch.allclose(td["observation"], torch_observation(env, td["state"], zero), atol=1e-5, rtol=1e-5)
+
+
 @pytest.mark.parametrize("name", ENVS)
 def test_step_observation_kernel_matches_torch_formula(name):
     """A step's observation comes from ``observation_kernel`` (on the physics tape); it equals the
-    torch formula used at reset, and so do its gradients."""
+    formula written in torch, and so do its gradients."""
     env = make_test_env(name, num_envs=3, seed=4)
     td = env.reset()
     gen = torch.Generator().manual_seed(0)
@@ -88,7 +113,7 @@ def test_step_observation_kernel_matches_torch_formula(name):
     td["action"] = action
     td["state", "joint_q"] = td["state", "joint_q"].clone().requires_grad_(True)
     out = env.step(td)["next"]
-    reference = env._observation_torch(dict(out["state"].items()), action)
+    reference = torch_observation(env, out["state"], action)
     assert torch.allclose(out["observation"], reference, atol=1e-5, rtol=1e-5)
     w = torch.randn(reference.shape, generator=gen)
     g_kernel = torch.autograd.grad((out["observation"] * w).sum(), [action, td["state", "joint_q"]])
@@ -97,7 +122,7 @@ def test_step_observation_kernel_matches_torch_formula(name):
     a2 = action.detach().clone().requires_grad_(True)
     td2["action"] = a2
     st = env.step(td2)["next", "state"]
-    ref2 = env._observation_torch(dict(st.items()), a2)
+    ref2 = torch_observation(env, st, a2)
     g_torch = torch.autograd.grad((ref2 * w).sum(), [a2, td2["state", "joint_q"]])
     for gk, gt in zip(g_kernel, g_torch):
         assert torch.allclose(gk, gt, atol=1e-4, rtol=1e-4)

@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 import warp as wp
 
+from torchrl_shac.envs._bridge import to_warp, warp_view
 from torchrl_shac.envs.articulation import ArticulatedSim, ArticulationSolver
 from torchrl_shac.envs.base import WarpEnv
 from torchrl_shac.envs.fused import FusedArticulatedSim
@@ -72,9 +73,10 @@ def observation_kernel(
     num_joints: int,
     obs: wp.array(dtype=wp.float32),
 ):
-    """The observation of :class:`LocomotionEnv` (see the module docstring) of one world, from
-    the state the step just produced; the same formula as ``LocomotionEnv._observation_torch``,
-    in one launch instead of ~30 torch ops (and as many autograd nodes)."""
+    """The observation of :class:`LocomotionEnv` (see the module docstring) of one world, from the
+    state a step just produced (on its tape) or a reset sampled; one launch instead of ~30 torch ops
+    and as many autograd nodes. ``tests/test_ant_humanoid.py`` checks it, values and gradients,
+    against the formula written in torch."""
     w = wp.tid()
     nq = 7 + num_joints
     nd = 6 + num_joints
@@ -223,11 +225,8 @@ class LocomotionEnv(WarpEnv):
         self._start_q = torch.as_tensor(q0, device=dev)
         self._start_pos = self._start_q[:3].clone()
         self._target = torch.as_tensor(np.asarray(self.target, dtype=np.float32), device=dev)
-        self._root_com = torch.as_tensor(self.sim.body_com[0], device=dev)
         self._obs_root_com = wp.vec3(*(float(x) for x in self.sim.body_com[0]))
         self._obs_target = wp.vec3(*(float(x) for x in (self._target + self._start_pos).tolist()))
-        self._x_axis = torch.tensor([1.0, 0.0, 0.0], device=dev)
-        self._z_axis = torch.tensor([0.0, 0.0, 1.0], device=dev)
 
     # ------------------------------------------------------------------ hooks
     def _state_layout(self) -> Mapping[str, int]:
@@ -285,42 +284,25 @@ class LocomotionEnv(WarpEnv):
     def _compute_observation(self, state, action, params) -> torch.Tensor:
         if "observation" in state:  # a step: observation_kernel computed it with the physics
             return state["observation"]
-        return self._observation_torch(state, action)
-
-    def _observation_torch(self, state: Mapping[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
-        """The observation in torch (resets; the reference :func:`observation_kernel` is tested against)."""
-        q, qd = state["joint_q"], state["joint_qd"]
-        pos, rot = q[:, 0:3], q[:, 3:7]
-        v_com, omega = qd[:, 0:3], qd[:, 3:6]
-        # velocity of the torso origin (DiffRL's ``v - p x w`` of the dflex twist)
-        com_offset = quat_rotate(rot, self._root_com.expand_as(pos))
-        v_origin = v_com - torch.cross(omega, com_offset, dim=-1)
-        to_target = self._target + self._start_pos - pos
-        to_target = torch.stack([to_target[:, 0], to_target[:, 1], torch.zeros_like(to_target[:, 2])], dim=-1)
-        target_dir = F.normalize(to_target, dim=-1)
-        up = quat_rotate(rot, self._z_axis.expand_as(pos))
-        heading = quat_rotate(rot, self._x_axis.expand_as(pos))
-        return torch.cat(
-            [
-                pos[:, 2:3],
-                rot,
-                v_origin,
-                omega,
-                q[:, 7:],
-                self.joint_vel_obs_scaling * qd[:, 6:],
-                up[:, 2:3],
-                (heading * target_dir).sum(-1, keepdim=True),
-                action,
-            ],
-            dim=-1,
-        )
+        # a reset: the same kernel on the sampled state (not differentiable: nothing precedes it)
+        n = state["joint_q"].shape[0]
+        obs = torch.empty((n, self.observation_dim), dtype=torch.float32, device=self.device)
+        with torch.no_grad(), self.torch_stream():
+            wp.launch(
+                observation_kernel,
+                dim=n,
+                inputs=[to_warp(state["joint_q"], False), to_warp(state["joint_qd"], False),
+                        to_warp(action, False), self._obs_root_com, self._obs_target, self.joint_vel_obs_scaling,
+                        self.action_dim],
+                outputs=[warp_view(obs.view(-1))],
+                device=self.wp_device,
+            )  # fmt: skip
+        return obs
 
     def contact_forces(self, state: Mapping[str, torch.Tensor], params: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Ground-contact wrenches on every body, ``[num_envs, bodies, 6]`` (force, torque about the
         body COM; world frame), for a state/params pair such as ``td["state"]``, ``td["params"]``.
         Not differentiable (diagnostics, contact-force thresholds)."""
-        from torchrl_shac.envs._bridge import to_warp
-
         with torch.no_grad(), self.torch_stream():
             f = self.sim.contact_wrenches(
                 to_warp(state["joint_q"], False),
