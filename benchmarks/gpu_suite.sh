@@ -57,7 +57,7 @@ case "$what" in
         --device cuda:0 --out "$OUT/tp_$e.json" 2>&1 | grep -v -i warn | tail -6
     done ;;
   epochs)
-    timeout 500 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 10 \
+    timeout 560 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 10 --cuda-graphs both \
       --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -10 ;;
   profile)
     env=${2:-ant}

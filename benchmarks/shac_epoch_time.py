@@ -7,7 +7,9 @@ trainers of an env are built side by side, each runs two warm-up epochs (kernel 
 allocator), then their epochs are timed **interleaved** (SHAC, SHAC-ASAM, LookSAM, SHAC, ...), so
 that a drift of the machine (clocks, other load) falls on all three alike. Each epoch: rollout,
 backward, the ASAM re-simulation where it applies, 16 x 4 critic minibatches, target update. Use a
-multiple of LookSAM's k (5) for ``--epochs``: its ascent runs every k-th epoch. Prints a Markdown
+multiple of LookSAM's k (5) for ``--epochs``: its ascent runs every k-th epoch. ``--cuda-graphs both``
+times every optimiser twice, with the critic fit replayed from a CUDA graph (the default on CUDA) and
+eagerly. Prints a Markdown
 table with the mean and std of the epoch times and the ratios of the means to SHAC, and writes
 JSON (``--out``, with every epoch's time).
 """
@@ -61,18 +63,27 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--device", default="cpu")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--cuda-graphs", choices=("on", "off", "both"), default="on",
+                   help="the critic fit replayed from a CUDA graph (SHACConfig.cuda_graphs), eager, or both "
+                        "(each ratio is then to the SHAC row of the same mode)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
+    modes = {"on": [True], "off": [False], "both": [True, False]}[args.cuda_graphs]
     rows = []
     for env in args.envs:
-        configs = {label: {**kw, **({"num_envs": args.num_envs} if args.num_envs else {})}
-                   for label, kw in OPTIMIZERS.items()}
+        configs = {}
+        for graphs in modes:
+            suffix = "" if graphs else " [eager critic]"
+            for label, kw in OPTIMIZERS.items():
+                configs[label + suffix] = {**kw, "cuda_graphs": graphs,
+                                           **({"num_envs": args.num_envs} if args.num_envs else {})}
         times = time_epochs_interleaved(env, args.device, args.epochs, configs)
-        base = statistics.mean(times["SHAC"])
         for label, ts in times.items():
             t = statistics.mean(ts)
+            base = statistics.mean(times["SHAC" + label[len(label.split(" [")[0]):]])
             cfg = SHACConfig.for_env(env, **configs[label])
-            row = {"env": env, "algorithm": label, "time_per_epoch_s": t, "std_s": statistics.pstdev(ts),
+            row = {"env": env, "algorithm": label, "cuda_graphs": configs[label]["cuda_graphs"],
+                   "time_per_epoch_s": t, "std_s": statistics.pstdev(ts),
                    "ratio_to_shac": t / base, "env_steps_per_s": cfg.num_envs * cfg.horizon / t, "epoch_times_s": ts}
             rows.append(row)
             print(json.dumps(row), flush=True)
