@@ -58,7 +58,7 @@ case "$what" in
     done ;;
   epochs)
     timeout 560 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 10 --cuda-graphs both \
-      --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -10 ;;
+      --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -16 ;;
   profile)
     env=${2:-ant}
     for opt in adam asam; do
