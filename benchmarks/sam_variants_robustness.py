@@ -16,6 +16,14 @@ Every sweep uses the same evaluation seed for every policy (the same initial sta
 noise draws), and ``--rollouts`` episodes per point. The training time per epoch of each run is read
 from its ``summary.json`` (``time_per_epoch_s``: the training epochs only, no evaluation).
 
+``--rhos R1 R2 ...`` replaces the single SHAC-ASAM run per seed by one per radius (labels ``SHAC-ASAM
+rho=R``, folders ``shac-asam_r{R}_s{seed}``; the ``--rho`` radius keeps ``shac-asam_s{seed}``), the
+paper's rho sweep; ``--no-looksam`` leaves LookSAM out, e.g. (docs/results.md section 4.2)::
+
+    python benchmarks/sam_variants_robustness.py --seeds 0 1 2 --epochs 150 --num-envs 32 --rho 0.2 \
+        --rhos 0.05 0.5 1 2 --no-looksam --json docs/data/cpu_cartpole_rho_sweep.json \
+        --figure docs/figures/cartpole_rho_sweep_noise.png
+
 ``--alphas A1 A2 ...`` replaces the single LookSAM-ASAM run per seed by one per LookSAM mixing factor
 ``looksam_alpha`` (labels ``LookSAM-ASAM alpha=A``, run folders ``looksam-asam_a{A}_s{seed}``; a
 section-4 folder ``looksam-asam_s{seed}`` is reused for the alpha whose ``summary.json`` config it
@@ -60,9 +68,14 @@ ALGORITHMS = ("SHAC", "SHAC-ASAM", "LookSAM-ASAM")
 
 def algorithm_specs(args) -> dict:
     """label -> (config overrides, run-folder stem); one LookSAM entry per ``--alphas`` value if given."""
-    specs = {"SHAC": (dict(optimizer="adam"), "shac"),
-             "SHAC-ASAM": (dict(optimizer="asam", rho=args.rho), "shac-asam")}
-    if not args.alphas:
+    specs = {"SHAC": (dict(optimizer="adam"), "shac")}
+    if args.rhos:  # the rho sweep: one SHAC-ASAM run per radius (the --rho one keeps its folder)
+        for r in sorted({*args.rhos, args.rho}):
+            specs[f"SHAC-ASAM rho={r:g}"] = (dict(optimizer="asam", rho=r),
+                                             "shac-asam" if r == args.rho else f"shac-asam_r{r:g}")
+    else:
+        specs["SHAC-ASAM"] = (dict(optimizer="asam", rho=args.rho), "shac-asam")
+    if not args.alphas and not args.no_looksam:
         specs["LookSAM-ASAM"] = (dict(optimizer="looksam", rho=args.rho, looksam_k=args.looksam_k), "looksam-asam")
     for a in args.alphas or []:
         specs[f"LookSAM-ASAM alpha={a:g}"] = (dict(optimizer="looksam", rho=args.rho, looksam_k=args.looksam_k,
@@ -175,6 +188,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--looksam-k", type=int, default=5)
     p.add_argument("--alphas", type=float, nargs="+", default=None,
                    help="one LookSAM-ASAM run per seed and looksam_alpha value (default: one, the library's alpha)")
+    p.add_argument("--rhos", type=float, nargs="+", default=None,
+                   help="the rho sweep: one SHAC-ASAM run per seed and radius (with --rho among them)")
+    p.add_argument("--no-looksam", action="store_true", help="train and evaluate no LookSAM-ASAM run")
     p.add_argument("--eval-interval", type=int, default=25,
                    help="deterministic evaluation (best-checkpoint selection) every this many epochs")
     p.add_argument("--rollouts", type=int, default=50)
@@ -203,7 +219,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     algos = aggregate(args, summaries, evals)
     result = {
-        "what": "SHAC vs SHAC-ASAM vs LookSAM-ASAM" + (f" (looksam_alpha in {args.alphas})" if args.alphas else "")
+        "what": " vs ".join(ALGORITHMS) + (f" (looksam_alpha in {args.alphas})" if args.alphas else "")
                 + " on cartpole_swingup: action-noise and pole-mass sweeps of the best checkpoints, sharpness, "
                 "training time per epoch",
         "date": dt.date.today().isoformat(),
@@ -212,7 +228,7 @@ def main(argv: list[str] | None = None) -> dict:
         "command": "python benchmarks/sam_variants_robustness.py " + " ".join(argv if argv is not None else
                                                                            __import__("sys").argv[1:]),
         "settings": {"env": ENV, "seeds": args.seeds, "epochs": args.epochs, "num_envs": args.num_envs,
-                     "horizon": 32, "rho": args.rho, "looksam_k": args.looksam_k, "looksam_alphas": args.alphas,
+                     "horizon": 32, "rho": args.rho, "rhos": args.rhos, "looksam_k": args.looksam_k, "looksam_alphas": args.alphas,
                      "eval_interval": args.eval_interval, "rollouts": args.rollouts,
                      "noise_levels": args.noise_levels, "pole_mass": args.pole_mass, "pole_mass_nominal": 10.0,
                      "sharpness_rho": args.sharpness_rho, "sharpness_adaptive": True, "eval_seed": args.eval_seed,
@@ -229,7 +245,7 @@ def main(argv: list[str] | None = None) -> dict:
               for a in ALGORITHMS}
     plot_curves(curves, args.noise_levels, xlabel=r"action noise strength $\lambda$",
                 title=f"Cartpole swing-up, {len(args.seeds)} seeds x {args.rollouts} rollouts, "
-                      f"$\\rho$={args.rho}", path=args.figure)
+                      + ("SHAC-ASAM $\\rho$ sweep" if args.rhos else f"$\\rho$={args.rho}"), path=args.figure)
 
     # console tables
     print("\nlam | " + " | ".join(f"{x:g}" for x in args.noise_levels))
