@@ -8,7 +8,7 @@ allocator), then their epochs are timed **interleaved** (SHAC, SHAC-ASAM, LookSA
 that a drift of the machine (clocks, other load) falls on all three alike. Each epoch: rollout,
 backward, the ASAM re-simulation where it applies, 16 x 4 critic minibatches, target update. Use a
 multiple of LookSAM's k (5) for ``--epochs``: its ascent runs every k-th epoch. ``--cuda-graphs both``
-times every optimiser twice, with the critic fit replayed from a CUDA graph (the default on CUDA) and
+times every optimiser twice, with the critic fit replayed from a CUDA graph (``SHACConfig.cuda_graphs``) and
 eagerly. Prints a Markdown
 table with the mean and std of the epoch times and the ratios of the means to SHAC, and writes
 JSON (``--out``, with every epoch's time).

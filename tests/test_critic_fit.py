@@ -136,7 +136,7 @@ def test_cuda_graph_trainer_resume_equals_uninterrupted(tmp_path):
     def cfg(out, epochs):
         return SHACConfig.for_env("cartpole_swingup", num_envs=16, horizon=8, epochs=epochs, eval_envs=4,
                                   critic_minibatches=2, device="cuda:0", logger="none", progress_bar=False,
-                                  out_dir=str(out), eval_interval=0, lr_schedule="constant")
+                                  out_dir=str(out), eval_interval=0, lr_schedule="constant", cuda_graphs=True)
 
     full = SHACTrainer(cfg(tmp_path / "full", 4))
     assert full.critic_fit.cuda_graph

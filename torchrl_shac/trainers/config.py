@@ -103,10 +103,11 @@ class SHACConfig(RunConfig):
     """Passes over the window's data per epoch when fitting the critic."""
     critic_minibatches: int = 4
     """Minibatches per critic pass (minibatch size = num_envs * horizon / critic_minibatches)."""
-    cuda_graphs: bool = True
+    cuda_graphs: bool = False
     """On a CUDA device in a single process, capture the critic fit (all its passes and minibatches)
     in a CUDA graph and replay it each epoch instead of launching ~3,000 small kernels from Python.
-    Ignored on the CPU and under torchrun (eager there)."""
+    Ignored on the CPU and under torchrun (eager there). Off by default until its GPU tests
+    (``pytest -m gpu tests/test_critic_fit.py``) have run on a device; ``--cuda-graphs true``."""
     target_critic_alpha: float = 0.2
     """Polyak factor: target <- alpha * target + (1 - alpha) * critic, once per epoch."""
     grad_norm: float | None = 1.0
