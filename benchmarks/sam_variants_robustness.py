@@ -245,7 +245,7 @@ def main(argv: list[str] | None = None) -> dict:
               for a in ALGORITHMS}
     plot_curves(curves, args.noise_levels, xlabel=r"action noise strength $\lambda$",
                 title=f"Cartpole swing-up, {len(args.seeds)} seeds x {args.rollouts} rollouts, "
-                      + ("SHAC-ASAM $\\rho$ sweep" if args.rhos else f"$\\rho$={args.rho}"), path=args.figure)
+                      + ("$\\rho$ sweep" if args.rhos else f"$\\rho$={args.rho}"), path=args.figure)
 
     # console tables
     print("\nlam | " + " | ".join(f"{x:g}" for x in args.noise_levels))
