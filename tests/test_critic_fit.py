@@ -99,6 +99,10 @@ def test_lr_helpers():
     assert opt.param_groups[0]["capturable"] is False and opt.param_groups[0]["lr"] == pytest.approx(0.4)
     p.grad = torch.ones(2)
     opt.step()  # eager foreach Adam accepts the restored group
+    opt.state[p]["step"] = torch.tensor(3, dtype=torch.int64)  # as a checkpoint of another mode may leave it
+    restore_optimizer_mode(opt, capturable=False)
+    step = opt.state[p]["step"]
+    assert step.device.type == "cpu" and step.dtype == torch.float32 and float(step) == 3.0
 
 
 @pytest.mark.gpu
@@ -130,23 +134,26 @@ def test_cuda_graph_fit_matches_eager():
 
 @pytest.mark.gpu
 @cuda
-def test_cuda_graph_trainer_resume_equals_uninterrupted(tmp_path):
+@pytest.mark.parametrize("first, then", [(True, True), (False, True), (True, False)])
+def test_cuda_graph_trainer_resume_equals_uninterrupted(tmp_path, first, then):
+    """A run resumed from a checkpoint equals the uninterrupted one, also when the checkpoint was
+    written with the other critic-fit mode (eager <-> CUDA graph)."""
     from torchrl_shac.trainers import SHACConfig, SHACTrainer
 
-    def cfg(out, epochs):
+    def cfg(out, epochs, graphs):
         return SHACConfig.for_env("cartpole_swingup", num_envs=16, horizon=8, epochs=epochs, eval_envs=4,
                                   critic_minibatches=2, device="cuda:0", logger="none", progress_bar=False,
-                                  out_dir=str(out), eval_interval=0, lr_schedule="constant", cuda_graphs=True)
+                                  out_dir=str(out), eval_interval=0, lr_schedule="linear", cuda_graphs=graphs)
 
-    full = SHACTrainer(cfg(tmp_path / "full", 4))
-    assert full.critic_fit.cuda_graph
+    full = SHACTrainer(cfg(tmp_path / "full", 4, then))
+    assert full.critic_fit.cuda_graph == then
     for _ in range(4):
         full.train_epoch()
-    part = SHACTrainer(cfg(tmp_path / "part", 4))
+    part = SHACTrainer(cfg(tmp_path / "part", 4, first))
     for _ in range(2):
         part.train_epoch()
     path = part.save()
-    resumed = SHACTrainer(cfg(tmp_path / "part", 4))
+    resumed = SHACTrainer(cfg(tmp_path / "part", 4, then))
     from torchrl_shac.trainers.checkpoint import load_checkpoint
 
     resumed.load_state_dict(load_checkpoint(path, map_location="cuda:0"))

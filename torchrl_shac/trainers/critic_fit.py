@@ -33,13 +33,20 @@ def set_group_lr(group: dict, lr: float) -> None:
 
 def restore_optimizer_mode(optimizer: torch.optim.Optimizer, *, capturable: bool) -> None:
     """After ``optimizer.load_state_dict``: put back this run's ``capturable`` flag (a checkpoint's
-    param groups overwrite it) and a float learning rate where the optimiser is not capturable
-    (a checkpoint of a CUDA-graph run holds tensor rates, which eager foreach Adam refuses)."""
+    param groups overwrite it), a float learning rate where the optimiser is not capturable (a
+    checkpoint of a CUDA-graph run holds tensor rates, which eager foreach Adam refuses), and each
+    parameter's ``step`` counter where that mode keeps it (on the parameter's device when capturable,
+    on the CPU otherwise; ``load_state_dict`` placed it by the checkpoint's mode)."""
     for g in optimizer.param_groups:
         if "capturable" in g:
             g["capturable"] = capturable
         if not capturable and isinstance(g["lr"], torch.Tensor):
             g["lr"] = float(g["lr"])
+        for p in g["params"]:
+            step = optimizer.state.get(p, {}).get("step")
+            if isinstance(step, torch.Tensor):
+                device = p.device if capturable else torch.device("cpu")
+                optimizer.state[p]["step"] = step.to(device=device, dtype=torch.float32)
 
 
 class CriticFit:
