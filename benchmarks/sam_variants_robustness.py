@@ -228,7 +228,8 @@ def main(argv: list[str] | None = None) -> dict:
         "command": "python benchmarks/sam_variants_robustness.py " + " ".join(argv if argv is not None else
                                                                            __import__("sys").argv[1:]),
         "settings": {"env": ENV, "seeds": args.seeds, "epochs": args.epochs, "num_envs": args.num_envs,
-                     "horizon": 32, "rho": args.rho, "rhos": args.rhos, "looksam_k": args.looksam_k, "looksam_alphas": args.alphas,
+                     "horizon": 32, "rho": args.rho, "rhos": args.rhos, "looksam_k": args.looksam_k,
+                     "looksam_alphas": args.alphas,
                      "eval_interval": args.eval_interval, "rollouts": args.rollouts,
                      "noise_levels": args.noise_levels, "pole_mass": args.pole_mass, "pole_mass_nominal": 10.0,
                      "sharpness_rho": args.sharpness_rho, "sharpness_adaptive": True, "eval_seed": args.eval_seed,

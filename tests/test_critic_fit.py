@@ -55,7 +55,7 @@ def test_fit_equals_the_written_out_loop():
     torch.manual_seed(1)
     want = _manual_fit(loss_b, params_b, opt_b, data, 3, 4, 0.5)
     assert abs(float(got) - want) < 1e-6
-    for a, b in zip(params_a, params_b):
+    for a, b in zip(params_a, params_b, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
 
 
@@ -93,7 +93,8 @@ def test_lr_helpers():
     assert opt.param_groups[0]["lr"] == 0.2
     opt.param_groups[0]["lr"] = torch.tensor(0.3)
     set_group_lr(opt.param_groups[0], 0.4)
-    assert isinstance(opt.param_groups[0]["lr"], torch.Tensor) and float(opt.param_groups[0]["lr"]) == pytest.approx(0.4)
+    lr = opt.param_groups[0]["lr"]
+    assert isinstance(lr, torch.Tensor) and float(lr) == pytest.approx(0.4)
     opt.param_groups[0]["capturable"] = True  # as a CUDA-graph run's checkpoint would have it
     restore_optimizer_mode(opt, capturable=False)
     assert opt.param_groups[0]["capturable"] is False and opt.param_groups[0]["lr"] == pytest.approx(0.4)
@@ -125,7 +126,7 @@ def test_cuda_graph_fit_matches_eager():
         torch.manual_seed(call)
         out_e = eager(data)
         torch.testing.assert_close(out_g, out_e, rtol=1e-4, atol=1e-6)
-        for a, b in zip(params_g, params_e):
+        for a, b in zip(params_g, params_e, strict=True):
             torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
     assert graph._graph is not None  # it really replayed a graph
     graph.reset()
@@ -159,7 +160,7 @@ def test_cuda_graph_trainer_resume_equals_uninterrupted(tmp_path, first, then):
     resumed.load_state_dict(load_checkpoint(path, map_location="cuda:0"))
     for _ in range(2):
         resumed.train_epoch()
-    for a, b in zip(full.critic_params, resumed.critic_params):
+    for a, b in zip(full.critic_params, resumed.critic_params, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
-    for a, b in zip(full.actor_params, resumed.actor_params):
+    for a, b in zip(full.actor_params, resumed.actor_params, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)

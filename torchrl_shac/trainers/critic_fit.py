@@ -104,7 +104,9 @@ class CriticFit:
         if cuda_graph and average_gradients is not None:
             raise ValueError("cuda_graph=True cannot average gradients across processes; pass cuda_graph=False.")
         if cuda_graph and not all(g.get("capturable", False) for g in optimizer.param_groups):
-            raise ValueError("cuda_graph=True needs a capturable optimiser, e.g. torch.optim.Adam(..., capturable=True).")
+            raise ValueError(
+                "cuda_graph=True needs a capturable optimiser, e.g. torch.optim.Adam(..., capturable=True)."
+            )
         self.loss = loss
         self.params = list(params)
         self.optimizer = optimizer
