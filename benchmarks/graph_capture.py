@@ -6,7 +6,13 @@ For each env, two windows of ``--horizon`` steps with open-loop actions that req
 windows as ``benchmarks/env_throughput.py``), each forward + backward:
 
 * ``raw``: the autograd bridge alone (``WarpStepFunction``: physics, observation kernel);
-* ``torchrl``: ``env.step`` + ``step_mdp`` and the summed reward (the TorchRL layer included).
+* ``torchrl``: ``env.step`` + ``step_mdp`` and the summed reward (the TorchRL layer included);
+* ``shac``: SHAC's actor update without the optimiser step — the SHAC actor chooses the actions
+  (deterministic mode, so that eager and replayed windows are comparable), the steps are stacked
+  into a ``[N, h]`` rollout and ``SHACLoss.loss_actor`` (target-critic bootstrap, discounting) is
+  backpropagated into the actor. No episode ends inside the window (no early termination, long
+  episodes): TorchRL's rollout and reset synchronise with the host, so a captured *training*
+  window needs resets without them; this measures what capture would gain once it has them.
 
 Each is timed eagerly, then captured with ``torch.cuda.graph`` (after a warm-up on a side stream)
 and timed by replaying the graph. A capture that fails is reported with its error: that names
@@ -22,7 +28,7 @@ import json
 import time
 
 import torch
-from torchrl.envs.utils import step_mdp
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_shac.envs import make_env
 from torchrl_shac.envs._bridge import WarpStepFunction
@@ -46,6 +52,32 @@ def window(env, start, actions, kind: str) -> torch.Tensor:
         total = total + td["next", "reward"].sum()
         td = step_mdp(td)
     return total
+
+
+def shac_window(env, actor, loss, start, horizon: int) -> torch.Tensor:
+    """SHAC's actor loss of one ``horizon``-step window from ``start`` (a loop without host
+    synchronisations; no resets, so no episode may end inside it)."""
+    td = start.clone(False)
+    steps = []
+    for _ in range(horizon):
+        td = env.step(actor(td))
+        steps.append(td)
+        td = step_mdp(td)
+    return loss.loss_actor(torch.stack(steps, dim=1))
+
+
+def shac_parts(env, hidden=(128, 64, 32)):
+    """The SHAC actor and loss for ``env`` (observations unnormalised)."""
+    from torchrl.objectives import ValueEstimators
+
+    from torchrl_shac.modules import make_shac_actor, make_shac_critic
+    from torchrl_shac.objectives import SHACLoss
+
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    actor = make_shac_actor(obs_dim, env.action_dim, hidden).to(env.device)
+    loss = SHACLoss(actor, make_shac_critic(obs_dim, (64, 64))).to(env.device)
+    loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.99, lmbda=0.95)
+    return actor, loss
 
 
 def measure(fn, repeats: int) -> float:
@@ -77,16 +109,26 @@ def main(argv: list[str] | None = None) -> list[dict]:
         g = torch.Generator(device=args.device).manual_seed(0)
         actions = (0.5 * torch.randn(args.horizon, args.num_envs, env.action_dim, generator=g,
                                      device=args.device)).requires_grad_(True)
-        for kind in ("raw", "torchrl"):
+        actor, loss = shac_parts(env)
+        for kind in ("raw", "torchrl", "shac"):
             row = {"env": name, "num_envs": args.num_envs, "horizon": args.horizon, "window": kind}
+            leaves = list(actor.parameters()) if kind == "shac" else [actions]
 
             def eager():
-                actions.grad = None
-                window(env, start, actions, kind).backward()
+                for t in leaves:
+                    t.grad = None
+                if kind == "shac":
+                    with set_exploration_type(ExplorationType.DETERMINISTIC):
+                        shac_window(env, actor, loss, start, args.horizon).backward()
+                else:
+                    window(env, start, actions, kind).backward()
+
+            def grads() -> torch.Tensor:
+                return torch.cat([t.grad.reshape(-1) for t in leaves])
 
             row["eager_s"] = measure(eager, args.repeats)
             eager()
-            reference = actions.grad.clone()
+            reference = grads().clone()
             try:
                 side = torch.cuda.Stream()
                 side.wait_stream(torch.cuda.current_stream())
@@ -94,14 +136,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     for _ in range(3):
                         eager()
                 torch.cuda.current_stream().wait_stream(side)
-                actions.grad = None
                 graph = torch.cuda.CUDAGraph()
                 with torch.cuda.graph(graph):
-                    window(env, start, actions, kind).backward()
+                    eager()
                 row["graph_s"] = measure(graph.replay, args.repeats)
                 graph.replay()
                 torch.cuda.synchronize()
-                row["grad_max_abs_diff"] = float((actions.grad - reference).abs().max())
+                row["grad_max_abs_diff"] = float((grads() - reference).abs().max())
+                row["grad_max_abs"] = float(reference.abs().max())
                 row["speedup"] = row["eager_s"] / row["graph_s"]
             except Exception as err:  # noqa: BLE001 - the point is to report what fails
                 row["capture_error"] = f"{type(err).__name__}: {err}"[:2000]

@@ -54,6 +54,31 @@ def test_graph_capture_needs_cuda():
         _load("graph_capture").main(["--device", "cpu"])
 
 
+def test_graph_capture_shac_window_runs_eagerly():
+    """The SHAC window the script captures on a GPU, run eagerly on the CPU: its actor gradient is
+    finite and not zero, and equals env.rollout's (deterministic actions, no episode end)."""
+    import torch
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from torchrl_shac.envs import make_env
+
+    gc = _load("graph_capture")
+    env = make_env("ant", num_envs=2, seed=0, early_termination=False, episode_length=10**6)
+    actor, loss = gc.shac_parts(env, hidden=(16,))
+    start = env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        mine = torch.autograd.grad(gc.shac_window(env, actor, loss, start, 3), list(actor.parameters()),
+                                   allow_unused=True)
+        ref = env.rollout(3, actor, tensordict=start.clone(False), auto_reset=False, break_when_any_done=False)
+        theirs = torch.autograd.grad(loss.loss_actor(ref), list(actor.parameters()), allow_unused=True)
+    assert any(g is not None and g.abs().sum() > 0 for g in mine)
+    for a, b in zip(mine, theirs, strict=True):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert torch.isfinite(a).all()
+            torch.testing.assert_close(a, b)
+
+
 def test_gpu_suite_calls_existing_scripts_with_existing_flags():
     """Every ``python benchmarks/X.py`` / ``examples/X.py`` line of gpu_suite.sh names a script that exists
     and flags its ``--help`` lists, and the script parses (``bash -n``)."""
