@@ -43,7 +43,7 @@ case "$what" in
       2>&1 | grep -v -i warn | tail -36 ;;
   graph)  # issue 3: can the window be captured in a CUDA graph (raw and through TorchRL), and the gain
     timeout 400 python benchmarks/graph_capture.py --envs ant humanoid --num-envs 64 --device cuda:0 \
-      --out "$OUT/graph_capture.json" 2>--out "$OUT/graph_capture.json" 2>&1 | grep -v -i warn | tail -6 ;;1 | grep -v -i warn | tail -8 ;;
+      --out "$OUT/graph_capture.json" 2>&1 | grep -v -i warn | tail -8 ;;
   train_ant)  # issue 4: SHAC on Ant with the fused solver, 3 seeds at once, time-limited (${2:-400} s)
     for s in 0 1 2; do
       timeout 560 python examples/train_shac.py --env ant --seed $s --device cuda:0 --out runs/ant_fused_shac_s$s \
