@@ -412,9 +412,9 @@ class WarpEnv(EnvBase):
         full = {**next_state, **aux}
         obs = self._compute_observation(full, action, param_map)
         reward = self._compute_reward(obs, full, action, param_map)
-        # an observation that is a simulation output (an aux array) is already in ``ok``
-        ok = ok & torch.isfinite(reward) if "observation" in self._aux_dims else (
-            ok & torch.isfinite(obs).all(-1) & torch.isfinite(reward))
+        ok = ok & torch.isfinite(reward)
+        if "observation" not in self._aux_dims:  # one that is a simulation output is in ``ok`` already
+            ok = ok & torch.isfinite(obs).all(-1)
         bad = ~ok
         self._nonfinite_resets += bad.sum()
         obs = torch.where(bad.unsqueeze(-1), 0.0, obs)

@@ -12,8 +12,9 @@ One epoch, top to bottom (``SHACTrainer.train_epoch``):
    noise, same frozen normaliser), and step with that gradient. LookSAM does the second pass
    only every k-th epoch and reuses the sharpness direction in between.
 5. Critic: ``critic_iterations`` passes over ``critic_minibatches`` shuffled minibatches of the
-   unperturbed window's states and targets (:class:`~torchrl_shac.trainers.critic_fit.CriticFit`,
-   replayed from one CUDA graph on a GPU); then a Polyak update of the target critic.
+   unperturbed window's states and targets (:class:`~torchrl_shac.trainers.critic_fit.CriticFit`;
+   replayed from one CUDA graph with ``cuda_graphs=True`` on a GPU); then a Polyak update of the
+   target critic.
 6. Update the observation statistics with the window's raw observations.
 
 SHAC's rollout lives inside the update (it must carry gradients), so TorchRL's collectors, which
@@ -276,8 +277,8 @@ class SHACTrainer(TrainingLoop):
         return metrics
 
     def _fit_critic(self, data: TensorDictBase) -> float:
-        """DiffRL's critic fit (:class:`CriticFit`; one CUDA-graph replay per epoch on a GPU); the
-        loss is read back once."""
+        """DiffRL's critic fit (:class:`CriticFit`; one CUDA-graph replay per epoch with
+        ``cuda_graphs=True`` on a GPU); the loss is read back once."""
         return float(self.critic_fit(data))
 
     def _carry(self, rollout: TensorDictBase) -> None:
