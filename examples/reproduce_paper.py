@@ -11,17 +11,22 @@
    ``--out``.
 
 ``--jobs N`` trains up to N runs at once (they share the device; a GPU running the paper's small
-SHAC batches is mostly idle, so this multiplies the throughput). ``--quick`` shrinks everything
+SHAC batches is mostly idle, so this multiplies the throughput); ``--mps`` runs them under NVIDIA's
+multi-process service, so that their kernels run side by side rather than in turns. ``--quick`` shrinks everything
 (few epochs, few rollouts) to check the pipeline on a CPU.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -81,6 +86,36 @@ def run_all(jobs: list[tuple[str, Path, list[str]]], max_parallel: int) -> list[
     return [json.loads((out / "summary.json").read_text()) for _, out, _ in jobs]
 
 
+@contextlib.contextmanager
+def mps_service(enabled: bool):
+    """NVIDIA's multi-process service for the concurrent training runs of ``--jobs`` (their kernels
+    then share the GPU's multiprocessors instead of time-slicing it: a 64-world SHAC kernel uses few
+    of them); started for the training, stopped after it. A no-op when not ``enabled``.
+
+    Raises:
+        SystemExit: when ``nvidia-cuda-mps-control`` is not on ``PATH``.
+    """
+    if not enabled:
+        yield
+        return
+    exe = shutil.which("nvidia-cuda-mps-control")
+    if exe is None:
+        raise SystemExit("--mps: nvidia-cuda-mps-control is not on PATH (NVIDIA's MPS is not installed on this "
+                         "machine); run without --mps.")
+    tmp = tempfile.mkdtemp(prefix="torchrl_shac_mps_")
+    env = {"CUDA_MPS_PIPE_DIRECTORY": os.path.join(tmp, "pipe"), "CUDA_MPS_LOG_DIRECTORY": os.path.join(tmp, "log")}
+    for d in env.values():
+        os.makedirs(d)
+    os.environ.update(env)  # the trainers inherit it
+    subprocess.run([exe, "-d"], check=True)
+    try:
+        yield
+    finally:
+        subprocess.run([exe], input=b"quit\n", check=False)
+        for k in env:
+            os.environ.pop(k, None)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="ant")
@@ -96,6 +131,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--jobs", type=int, default=1,
                    help="training runs at once (on one H200, 9 concurrent Ant runs each took 2x the time of "
                         "one alone: ~4x the throughput; see docs/results.md section 6)")
+    p.add_argument("--mps", action="store_true",
+                   help="run the concurrent trainings under NVIDIA's multi-process service (CUDA, --jobs > 1)")
     args = p.parse_args(argv)
     if args.jobs < 1:
         p.error(f"--jobs must be >= 1, got {args.jobs}")
@@ -133,7 +170,9 @@ def main(argv: list[str] | None = None) -> None:
         jobs.append(("train_shac_asam.py", d, [*common, "--seed", "0", *extra, "--rho", str(rho)]))
         labels.append("")
         rho_runs[f"rho={rho:g}"] = [d / "checkpoints" / "best_policy.pt"]
-    for label, s in zip(labels, run_all(jobs, args.jobs)):
+    with mps_service(args.mps):
+        trained = run_all(jobs, args.jobs)
+    for label, s in zip(labels, trained, strict=True):
         if label:
             summaries.setdefault(label, []).append(s)
 

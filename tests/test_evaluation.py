@@ -174,5 +174,20 @@ def test_reproduce_paper_reports_failed_runs(tmp_path):
         mod.run_all(jobs, 2)
 
 
+def test_reproduce_paper_mps_without_the_service_says_so(monkeypatch):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "reproduce_paper.py"
+    spec = importlib.util.spec_from_file_location("reproduce_paper", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr(mod.shutil, "which", lambda name: None)
+    with pytest.raises(SystemExit, match="nvidia-cuda-mps-control is not on PATH"), mod.mps_service(True):
+        pass
+    with mod.mps_service(False):  # off: nothing to start
+        pass
+
+
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
