@@ -192,3 +192,19 @@ def test_sigterm_checkpoints_summarises_and_resumes(tmp_path):
 
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
+
+
+def test_episode_tracker_counts_returns_across_windows():
+    from torchrl_shac.trainers.loop import EpisodeTracker
+
+    tr = EpisodeTracker(2, keep=3)
+    reward = torch.tensor([[1.0, 2.0, 3.0], [1.0, 1.0, 1.0]])
+    done = torch.tensor([[False, True, False], [False, False, False]])
+    tr.update(reward, done)
+    assert tr.finished == [3.0] and tr.running.tolist() == [3.0, 3.0]
+    tr.update(torch.ones(2, 2), torch.tensor([[True, False], [False, True]]))
+    assert tr.finished == [3.0, 4.0, 5.0] and tr.mean == pytest.approx(4.0)
+    state = tr.state_dict()
+    other = EpisodeTracker(2, keep=3)
+    other.load_state_dict(state)
+    assert other.finished == tr.finished and torch.equal(other.running, tr.running)

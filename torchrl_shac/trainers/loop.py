@@ -54,22 +54,24 @@ def make_logger(kind: str, exp_name: str, out_dir: Path, *, wandb_project: str =
 class EpisodeTracker:
     """Undiscounted training-episode returns of a batch of worlds, from rollouts ``[N, T]``.
 
+    The bookkeeping runs on the host: one copy of a rollout's rewards and dones per update, instead of
+    a device synchronisation per time step.
+
     Args:
         num_envs: worlds.
-        device: where the running returns live.
 
     Keyword Args:
         keep: how many finished returns :attr:`mean` averages over.
     """
 
-    def __init__(self, num_envs: int, device: torch.device, *, keep: int = 100) -> None:
-        self.running = torch.zeros(num_envs, device=device)
+    def __init__(self, num_envs: int, *, keep: int = 100) -> None:
+        self.running = torch.zeros(num_envs)
         self.finished: list[float] = []
         self.keep = keep
 
     def update(self, reward: torch.Tensor, done: torch.Tensor) -> None:
         """Add a rollout's rewards and episode ends (each ``[N, T]``)."""
-        reward, done = reward.detach(), done.to(torch.bool)
+        reward, done = reward.detach().to("cpu", torch.float32), done.detach().to("cpu", torch.bool)
         for t in range(reward.shape[1]):
             self.running += reward[:, t]
             if done[:, t].any():
@@ -86,7 +88,7 @@ class EpisodeTracker:
         return {"running": self.running.clone().cpu(), "finished": list(self.finished)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.running = state["running"].to(self.running.device)
+        self.running = state["running"].to("cpu", torch.float32)
         self.finished = list(state["finished"])
 
 

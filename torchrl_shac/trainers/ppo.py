@@ -498,7 +498,7 @@ class PPOTrainer(TrainingLoop):
         self.logger = make_logger(cfg.logger, f"{cfg.env}_ppo_s{cfg.seed}", self.out_dir,
                                   wandb_project=cfg.wandb_project)
         self._init_counters()
-        self.episodes = EpisodeTracker(cfg.num_envs, self.device)
+        self.episodes = EpisodeTracker(cfg.num_envs)
         self._mid_epoch = False
 
     # ------------------------------------------------------------------ one epoch

@@ -77,11 +77,12 @@ def evaluate_policy(env: EnvBase, policy, *, max_steps: int | None = None) -> to
         td = env.reset()
         ret = torch.zeros(env.batch_size, device=env.device)
         alive = torch.ones(env.batch_size, dtype=torch.bool, device=env.device)
-        for _ in range(steps):
+        for t in range(steps):
             td = env.step(policy(td))
             ret += torch.where(alive, td["next", "reward"].squeeze(-1), torch.zeros_like(ret))
             alive &= ~td["next", "done"].squeeze(-1)
-            if not alive.any():
+            # stop once every episode has ended, looking every 32 steps (a host synchronisation)
+            if t % 32 == 31 and not alive.any():
                 break
             td = step_mdp(td)
     return ret
@@ -161,7 +162,7 @@ class SHACTrainer(TrainingLoop):
             if self.dist.is_main else None
         self._init_counters()
         self._carried: TensorDictBase | None = None
-        self.episodes = EpisodeTracker(cfg.num_envs, self.device)
+        self.episodes = EpisodeTracker(cfg.num_envs)
 
     # ------------------------------------------------------------------ construction helpers
     def _make_obs_norm(self, obs_dim: int) -> ObservationNorm:
