@@ -257,14 +257,17 @@ class LocomotionEnv(WarpEnv):
             state_out["joint_qd"],
             record=bool(state_out["joint_q"].requires_grad),
         )
-        if "observation" not in state_out:  # a subclass with its own observation (planar robots)
-            return
+        if "observation" in state_out:  # not for a subclass with its own observation (planar robots)
+            self._launch_observation(state_out["joint_q"], state_out["joint_qd"], action, state_out["observation"])
+
+    def _launch_observation(self, joint_q: wp.array, joint_qd: wp.array, action: wp.array, obs: wp.array) -> None:
+        """:func:`observation_kernel` over every world (on a tape when one is recording)."""
         wp.launch(
             observation_kernel,
-            dim=self.num_envs,
-            inputs=[state_out["joint_q"], state_out["joint_qd"], action, self._obs_root_com, self._obs_target,
-                    self.joint_vel_obs_scaling, self.action_dim],
-            outputs=[state_out["observation"]],
+            dim=obs.shape[0] // self.observation_dim,
+            inputs=[joint_q, joint_qd, action, self._obs_root_com, self._obs_target, self.joint_vel_obs_scaling,
+                    self.action_dim],
+            outputs=[obs],
             device=self.wp_device,
         )  # fmt: skip
 
@@ -288,15 +291,8 @@ class LocomotionEnv(WarpEnv):
         n = state["joint_q"].shape[0]
         obs = torch.empty((n, self.observation_dim), dtype=torch.float32, device=self.device)
         with torch.no_grad(), self.torch_stream():
-            wp.launch(
-                observation_kernel,
-                dim=n,
-                inputs=[to_warp(state["joint_q"], False), to_warp(state["joint_qd"], False),
-                        to_warp(action, False), self._obs_root_com, self._obs_target, self.joint_vel_obs_scaling,
-                        self.action_dim],
-                outputs=[warp_view(obs.view(-1))],
-                device=self.wp_device,
-            )  # fmt: skip
+            self._launch_observation(to_warp(state["joint_q"], False), to_warp(state["joint_qd"], False),
+                                     to_warp(action, False), warp_view(obs.view(-1)))
         return obs
 
     def contact_forces(self, state: Mapping[str, torch.Tensor], params: Mapping[str, torch.Tensor]) -> torch.Tensor:
