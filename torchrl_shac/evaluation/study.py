@@ -149,6 +149,11 @@ def _nominal(results: Mapping[str, Any]) -> dict[str, float]:
     return nominal
 
 
+def _nominal_cell(results: Mapping[str, Any], nominal: Mapping[str, float]) -> tuple[int, int]:
+    """Row and column of the (ke, kd) grid nearest to the nominal contact parameters."""
+    return _nearest(results["ke"], nominal["contact_ke"]), _nearest(results["kd"], nominal["contact_kd"])
+
+
 def degradation(results: Mapping[str, Any]) -> dict[str, dict[str, float]]:
     """How much each algorithm loses away from the nominal conditions, relative to its own nominal
     reward (so algorithms at different reward levels compare): ``noise_max`` (the largest action
@@ -177,8 +182,7 @@ def degradation(results: Mapping[str, Any]) -> dict[str, dict[str, float]]:
             d["friction_worst"] = min(f) / ref - 1.0
         if "contact" in e and results.get("ke") and "contact_ke" in nominal:
             grid = torch.tensor(e["contact"]["mean"])
-            ref = float(grid[_nearest(results["ke"], nominal["contact_ke"]),
-                             _nearest(results["kd"], nominal["contact_kd"])])
+            ref = float(grid[_nominal_cell(results, nominal)])
             d["contact_mean"] = float(grid.mean()) / ref - 1.0
             d["contact_worst"] = float(grid.min()) / ref - 1.0
         out[algo] = d
@@ -217,9 +221,8 @@ def write_figures_and_report(out_dir: str | Path) -> dict[str, Path]:
                                                path=out / f"{env}_contact_heatmaps.png")
             nominal = _nominal(results)
             if "contact_ke" in nominal:
-                i = _nearest(results["ke"], nominal["contact_ke"])
-                j = _nearest(results["kd"], nominal["contact_kd"])
-                rel = {a: g / g[i, j] for a, g in heat.items()}
+                cell = _nominal_cell(results, nominal)
+                rel = {a: g / g[cell] for a, g in heat.items()}
                 figures["contact_relative"] = plot_heatmaps(
                     rel, results["ke"], results["kd"], value_format="{:.2f}", label="reward / nominal reward",
                     title=f"{env}: contact stiffness and damping, relative to each algorithm's nominal cell",
