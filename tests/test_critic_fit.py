@@ -49,7 +49,7 @@ def test_fit_equals_the_written_out_loop():
     params_b = list(loss_b.critic_network_params.values(True, True))
     opt_a = torch.optim.Adam(params_a, lr=1e-2, betas=(0.7, 0.95))
     opt_b = torch.optim.Adam(params_b, lr=1e-2, betas=(0.7, 0.95))
-    fit = CriticFit(loss_a, params_a, opt_a, iterations=3, minibatches=4, max_grad_norm=0.5)
+    fit = CriticFit(loss_a, opt_a, iterations=3, minibatches=4, max_grad_norm=0.5)
     torch.manual_seed(1)
     got = fit(data)
     torch.manual_seed(1)
@@ -61,7 +61,7 @@ def test_fit_equals_the_written_out_loop():
 
 def test_fit_reduces_the_loss_and_zeroes_nonfinite_gradients():
     loss, params, data = _problem()
-    fit = CriticFit(loss, params, torch.optim.Adam(params, lr=1e-2), iterations=8, minibatches=2, max_grad_norm=1.0)
+    fit = CriticFit(loss, torch.optim.Adam(params, lr=1e-2), iterations=8, minibatches=2, max_grad_norm=1.0)
     first = float(fit(data))
     for _ in range(10):
         last = float(fit(data))
@@ -76,14 +76,14 @@ def test_fit_rejects_bad_arguments():
     loss, params, data = _problem()
     opt = torch.optim.Adam(params, lr=1e-2)
     with pytest.raises(ValueError, match="iterations and minibatches"):
-        CriticFit(loss, params, opt, iterations=0, minibatches=2, max_grad_norm=1.0)
+        CriticFit(loss, opt, iterations=0, minibatches=2, max_grad_norm=1.0)
     with pytest.raises(ValueError, match="capturable"):
-        CriticFit(loss, params, opt, iterations=1, minibatches=2, max_grad_norm=1.0, cuda_graph=True)
+        CriticFit(loss, opt, iterations=1, minibatches=2, max_grad_norm=1.0, cuda_graph=True)
     with pytest.raises(ValueError, match="average gradients"):
-        CriticFit(loss, params, opt, iterations=1, minibatches=2, max_grad_norm=1.0, cuda_graph=True,
+        CriticFit(loss, opt, iterations=1, minibatches=2, max_grad_norm=1.0, cuda_graph=True,
                   average_gradients=lambda ps: None)
     with pytest.raises(ValueError, match="equal minibatches"):
-        CriticFit(loss, params, opt, iterations=1, minibatches=5, max_grad_norm=1.0)(data)
+        CriticFit(loss, opt, iterations=1, minibatches=5, max_grad_norm=1.0)(data)
 
 
 def test_lr_helpers():
@@ -114,8 +114,8 @@ def test_cuda_graph_fit_matches_eager():
     params_e = list(loss_e.critic_network_params.values(True, True))
     opt_g = torch.optim.Adam(params_g, lr=1e-2, betas=(0.7, 0.95), foreach=True, capturable=True)
     opt_e = torch.optim.Adam(params_e, lr=1e-2, betas=(0.7, 0.95), foreach=True, capturable=True)
-    graph = CriticFit(loss_g, params_g, opt_g, iterations=4, minibatches=4, max_grad_norm=1.0, cuda_graph=True)
-    eager = CriticFit(loss_e, params_e, opt_e, iterations=4, minibatches=4, max_grad_norm=1.0)
+    graph = CriticFit(loss_g, opt_g, iterations=4, minibatches=4, max_grad_norm=1.0, cuda_graph=True)
+    eager = CriticFit(loss_e, opt_e, iterations=4, minibatches=4, max_grad_norm=1.0)
     for call in range(4):  # warm-up, capture + replay, replay, replay with a new learning rate and data
         if call == 3:
             set_group_lr(opt_g.param_groups[0], 3e-3)

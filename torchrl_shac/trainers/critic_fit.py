@@ -55,14 +55,14 @@ class CriticFit:
     Args:
         loss: the :class:`~torchrl_shac.objectives.SHACLoss` (its :meth:`loss_value` is the
             regression loss; its critic's ``in_keys`` and ``value_target`` key are the data read).
-        params: the critic parameters the optimiser updates.
-        optimizer: the critic optimiser. For ``cuda_graph=True`` build it with ``capturable=True``.
+        optimizer: the critic optimiser over the critic's parameters (the ones clipped and, with
+            ``average_gradients``, averaged). For ``cuda_graph=True`` build it with ``capturable=True``.
 
     Keyword Args:
         iterations: passes over the data per fit.
         minibatches: minibatches per pass (the data size must be a multiple).
         max_grad_norm: global grad-norm clip (``None``: no clipping).
-        average_gradients: called with ``params`` after each backward (data-parallel training);
+        average_gradients: called with the parameters after each backward (data-parallel training);
             not supported with ``cuda_graph``.
         cuda_graph: capture the fit in a CUDA graph on its second call (the first one runs eagerly
             and is the warm-up) and replay it afterwards. CUDA only.
@@ -80,8 +80,7 @@ class CriticFit:
         >>> critic = TensorDictModule(torch.nn.Linear(3, 1), in_keys=["observation"], out_keys=["state_value"])
         >>> loss = SHACLoss(actor, critic)
         >>> params = list(loss.critic_network_params.values(True, True))
-        >>> fit = CriticFit(loss, params, torch.optim.Adam(params, lr=1e-2), iterations=2, minibatches=2,
-        ...                 max_grad_norm=1.0)
+        >>> fit = CriticFit(loss, torch.optim.Adam(params, lr=1e-2), iterations=2, minibatches=2, max_grad_norm=1.0)
         >>> data = TensorDict({"observation": torch.randn(8, 3), "value_target": torch.ones(8, 1)}, [8])
         >>> fit(data).shape
         torch.Size([])
@@ -90,7 +89,6 @@ class CriticFit:
     def __init__(
         self,
         loss,
-        params: Sequence[torch.nn.Parameter],
         optimizer: torch.optim.Optimizer,
         *,
         iterations: int,
@@ -108,8 +106,8 @@ class CriticFit:
                 "cuda_graph=True needs a capturable optimiser, e.g. torch.optim.Adam(..., capturable=True)."
             )
         self.loss = loss
-        self.params = list(params)
         self.optimizer = optimizer
+        self.params = [p for g in optimizer.param_groups for p in g["params"]]
         self.iterations = int(iterations)
         self.minibatches = int(minibatches)
         self.max_grad_norm = max_grad_norm

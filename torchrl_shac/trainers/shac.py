@@ -153,7 +153,7 @@ class SHACTrainer(TrainingLoop):
         self.critic_opt = torch.optim.Adam(self.critic_params, lr=cfg.critic_lr, betas=cfg.betas, foreach=True,
                                            capturable=graph)
         self.critic_fit = CriticFit(
-            self.loss, self.critic_params, self.critic_opt, iterations=cfg.critic_iterations,
+            self.loss, self.critic_opt, iterations=cfg.critic_iterations,
             minibatches=cfg.critic_minibatches, max_grad_norm=cfg.grad_norm, cuda_graph=graph,
             average_gradients=None if graph else self.dist.average_gradients,
         )
