@@ -71,16 +71,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
     modes = {"on": [True], "off": [False], "both": [True, False]}[args.cuda_graphs]
     rows = []
     for env in args.envs:
-        configs = {}
+        configs, baseline = {}, {}  # label -> config overrides, label -> the SHAC label of its mode
         for graphs in modes:
             suffix = "" if graphs else " [eager critic]"
             for label, kw in OPTIMIZERS.items():
                 configs[label + suffix] = {**kw, "cuda_graphs": graphs,
                                            **({"num_envs": args.num_envs} if args.num_envs else {})}
+                baseline[label + suffix] = "SHAC" + suffix
         times = time_epochs_interleaved(env, args.device, args.epochs, configs)
         for label, ts in times.items():
             t = statistics.mean(ts)
-            base = statistics.mean(times["SHAC" + label[len(label.split(" [")[0]):]])
+            base = statistics.mean(times[baseline[label]])
             cfg = SHACConfig.for_env(env, **configs[label])
             row = {"env": env, "algorithm": label, "cuda_graphs": configs[label]["cuda_graphs"],
                    "time_per_epoch_s": t, "std_s": statistics.pstdev(ts),
