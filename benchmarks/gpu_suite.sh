@@ -12,7 +12,8 @@
 #   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM (10-epoch means)
 #   bash benchmarks/gpu_suite.sh train ant 380 [EPOCHS]  # issue 4/6: 3 seeds x {SHAC, SHAC-ASAM, PPO}, time-limited
 #                                             (ALGOS="shac asam looksam ppo" adds LookSAM-ASAM; SEEDS="0 1 2";
-#                                             MPS=1 shares the GPU's SMs between the runs)
+#                                             MPS=1 shares the GPU's SMs between the runs; SHAC_ARGS="..."
+#                                             adds options to the SHAC / SHAC-ASAM runs)
 #   bash benchmarks/gpu_suite.sh study ant [ROLLOUTS]    # issue 6: sweeps + sharpness + report on the trained policies
 # Optional, to skip NVRTC on the device: `python benchmarks/precompile_cuda.py --envs ant humanoid hopper
 # cheetah --cache .warp-cache` here, carry .warp-cache with p1, and `export WARP_CACHE_PATH=$PWD/.warp-cache`.
@@ -75,12 +76,13 @@ case "$what" in
       nvidia-cuda-mps-control -d && echo "MPS started" || echo "MPS not available: the runs time-slice the GPU"
     fi
     common="--env $env --device cuda:0 --time-limit-s $secs --progress-bar false"
+    shac_args="$epochs ${SHAC_ARGS:-}"  # e.g. SHAC_ARGS="--cuda-graphs true" (SHAC and SHAC-ASAM runs only)
     for s in ${SEEDS:-0 1 2}; do
       for a in ${ALGOS:-shac asam ppo}; do
         case $a in
-          shac) cmd="examples/train_shac.py $common $epochs" ;;
-          asam) cmd="examples/train_shac_asam.py $common $epochs --rho 0.75" ;;
-          looksam) cmd="examples/train_shac_asam.py $common $epochs --rho 0.75 --optimizer looksam" ;;
+          shac) cmd="examples/train_shac.py $common $shac_args" ;;
+          asam) cmd="examples/train_shac_asam.py $common $shac_args --rho 0.75" ;;
+          looksam) cmd="examples/train_shac_asam.py $common $shac_args --rho 0.75 --optimizer looksam" ;;
           ppo) cmd="examples/train_ppo.py $common --eval-interval 10" ;;
         esac
         $lim python $cmd --seed $s --out runs/${env}_${a}_s$s > runs/${env}_${a}_s$s.log 2>&1 &
