@@ -135,7 +135,7 @@ def test_cuda_graph_fit_matches_eager():
 
 @pytest.mark.gpu
 @cuda
-@pytest.mark.parametrize("first, then", [(True, True), (False, True), (True, False)])
+@pytest.mark.parametrize("first, then", [(False, False), (True, True), (False, True), (True, False)])
 def test_cuda_graph_trainer_resume_equals_uninterrupted(tmp_path, first, then):
     """A run resumed from a checkpoint equals the uninterrupted one, also when the checkpoint was
     written with the other critic-fit mode (eager <-> CUDA graph)."""

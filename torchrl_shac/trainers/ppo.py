@@ -68,7 +68,7 @@ from torchrl.objectives.value import GAE
 
 from torchrl_shac.envs import make_env
 from torchrl_shac.modules.networks import StateIndependentNormalScale
-from torchrl_shac.trainers.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_shac.trainers.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from torchrl_shac.trainers.config import RunConfig
 from torchrl_shac.trainers.loop import EpisodeTracker, TrainingLoop, make_logger
 from torchrl_shac.trainers.running_stats import RunningMeanStd
@@ -603,20 +603,10 @@ class PPOTrainer(TrainingLoop):
 
     # ------------------------------------------------------------------ checkpoints
     def _rng_state(self) -> dict[str, Any]:
-        state = {"torch": torch.get_rng_state()}
-        gen = getattr(self.env, "_generator", None)
-        if gen is not None:
-            state["env"] = gen.get_state()
-        if self.device.type == "cuda":
-            state["cuda"] = torch.cuda.get_rng_state(self.device)
-        return state
+        return rng_state(self.device, getattr(self.env, "_generator", None))
 
     def _set_rng_state(self, state: dict[str, Any]) -> None:
-        torch.set_rng_state(state["torch"])
-        if "env" in state:
-            self.env._generator.set_state(state["env"])
-        if "cuda" in state:
-            torch.cuda.set_rng_state(state["cuda"], self.device)
+        set_rng_state(state, self.device, getattr(self.env, "_generator", None))
 
     def _policy_state(self) -> dict[str, Any]:
         """What :func:`load_ppo_policy` needs (the ``best_policy.pt`` content)."""

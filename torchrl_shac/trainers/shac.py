@@ -41,7 +41,7 @@ from torchrl_shac.envs import make_env
 from torchrl_shac.modules import make_shac_actor, make_shac_critic
 from torchrl_shac.objectives import SHACLoss
 from torchrl_shac.optim import ASAM, SAM, LookSAM
-from torchrl_shac.trainers.checkpoint import save_checkpoint
+from torchrl_shac.trainers.checkpoint import rng_state, save_checkpoint, set_rng_state
 from torchrl_shac.trainers.config import SHACConfig
 from torchrl_shac.trainers.critic_fit import CriticFit, restore_optimizer_mode, set_group_lr
 from torchrl_shac.trainers.distributed import DistributedContext
@@ -196,16 +196,10 @@ class SHACTrainer(TrainingLoop):
             t.scale.copy_(std)
 
     def _rng_state(self) -> dict[str, Any]:
-        state = {"torch": torch.get_rng_state(), "env": _base_env(self.env)._generator.get_state()}
-        if self.device.type == "cuda":
-            state["cuda"] = torch.cuda.get_rng_state(self.device)
-        return state
+        return rng_state(self.device, _base_env(self.env)._generator)
 
     def _set_rng_state(self, state: dict[str, Any]) -> None:
-        torch.set_rng_state(state["torch"])
-        _base_env(self.env)._generator.set_state(state["env"])
-        if "cuda" in state:
-            torch.cuda.set_rng_state(state["cuda"], self.device)
+        set_rng_state(state, self.device, _base_env(self.env)._generator)
 
     def _window_start(self) -> TensorDictBase:
         if self._carried is None:
