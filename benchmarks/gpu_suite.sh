@@ -69,7 +69,7 @@ case "$what" in
   train)  # ALGOS (default "shac asam ppo"; also "looksam") picks the algorithms, 3 seeds each;
           # MPS=1 starts NVIDIA's multi-process service first, so that the runs' kernels share the GPU's SMs
           # instead of time-slicing it (a latency-bound 64-world kernel uses a few SMs of 132)
-    env=${2:-ant}; secs=${3:-380}; epochs=${4:+--epochs $4}; lim="timeout -s TERM -k 60 $((secs + 120))"
+    env=${2:-ant}; secs=${3:-380}; epochs=${4:+--epochs $4}; lim="timeout -s TERM -k 60 ${LIMIT_S:-$((secs + 120))}"  # LIMIT_S: the outer limit of a resumed run
     if [ "${MPS:-0}" = 1 ]; then
       export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
       mkdir -p $CUDA_MPS_PIPE_DIRECTORY $CUDA_MPS_LOG_DIRECTORY
