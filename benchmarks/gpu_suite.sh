@@ -58,7 +58,7 @@ case "$what" in
         --device cuda:0 --out "$OUT/tp_$e.json" 2>&1 | grep -v -i warn | tail -6
     done ;;
   epochs)
-    timeout 560 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 10 --cuda-graphs both \
+    timeout 560 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 10 --cuda-graphs off \
       --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -16 ;;
   profile)
     env=${2:-ant}

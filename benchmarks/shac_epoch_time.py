@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--device", default="cpu")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--num-envs", type=int, default=None)
-    p.add_argument("--cuda-graphs", choices=("on", "off", "both"), default="on",
+    p.add_argument("--cuda-graphs", choices=("on", "off", "both"), default="off",
                    help="the critic fit replayed from a CUDA graph (SHACConfig.cuda_graphs), eager, or both "
                         "(each ratio is then to the SHAC row of the same mode)")
     p.add_argument("--out", default=None)
