@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for env in args.envs:
         configs, baseline = {}, {}  # label -> config overrides, label -> the SHAC label of its mode
         for graphs in modes:
-            suffix = "" if graphs else " [eager critic]"
+            suffix = " [critic graph]" if graphs else ""
             for label, kw in OPTIMIZERS.items():
                 configs[label + suffix] = {**kw, "cuda_graphs": graphs,
                                            **({"num_envs": args.num_envs} if args.num_envs else {})}
