@@ -208,3 +208,19 @@ def test_episode_tracker_counts_returns_across_windows():
     other = EpisodeTracker(2, keep=3)
     other.load_state_dict(state)
     assert other.finished == tr.finished and torch.equal(other.running, tr.running)
+
+
+def test_rng_state_round_trip_through_a_checkpoint(tmp_path):
+    """rng_state/set_rng_state restore torch's and an env generator's streams, also from a checkpoint
+    file (on a GPU machine the file is loaded with map_location="cuda", which moves the byte tensors;
+    set_rng_state brings them back to the CPU — that path is covered by the GPU resume tests)."""
+    from torchrl_shac.trainers.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+
+    gen = torch.Generator().manual_seed(5)
+    state = rng_state(torch.device("cpu"), gen)
+    want = (torch.rand(3), torch.rand(3, generator=gen))
+    save_checkpoint({"rng": state}, tmp_path / "c.pt")
+    torch.rand(7), torch.rand(7, generator=gen)  # move both streams on
+    set_rng_state(load_checkpoint(tmp_path / "c.pt", map_location="cpu")["rng"], torch.device("cpu"), gen)
+    got = (torch.rand(3), torch.rand(3, generator=gen))
+    assert all(torch.equal(a, b) for a, b in zip(want, got, strict=True))
