@@ -190,9 +190,6 @@ def test_sigterm_checkpoints_summarises_and_resumes(tmp_path):
     assert resumed["epochs"] == 5 and resumed["initial_eval_reward"] == summary["initial_eval_reward"]
 
 
-if __name__ == "__main__":
-    pytest.main([__file__, "-q"])
-
 
 def test_episode_tracker_counts_returns_across_windows():
     from torchrl_shac.trainers.loop import EpisodeTracker
@@ -224,3 +221,7 @@ def test_rng_state_round_trip_through_a_checkpoint(tmp_path):
     set_rng_state(load_checkpoint(tmp_path / "c.pt", map_location="cpu")["rng"], torch.device("cpu"), gen)
     got = (torch.rand(3), torch.rand(3, generator=gen))
     assert all(torch.equal(a, b) for a, b in zip(want, got, strict=True))
+
+
+if __name__ == "__main__":
+    pytest.main([__file__, "-q"])
