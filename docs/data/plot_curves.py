@@ -46,12 +46,13 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
 
     fig, (ax_steps, ax_time) = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    for color, spec in zip(COLORS, args.algos):
+    for k, spec in enumerate(args.algos):
+        color = COLORS[k % len(COLORS)]
         algo, _, label = spec.partition("=")
-        runs = sorted(args.runs.glob(f"{args.env}_{algo}_s[0-9]*"))
+        runs = sorted(r for r in args.runs.glob(f"{args.env}_{algo}_s[0-9]*") if r.is_dir())  # not the .log files
         if not runs:
             raise SystemExit(f"no runs {args.env}_{algo}_s* under {args.runs}")
-        for i, run in enumerate(r for r in runs if r.is_dir()):
+        for i, run in enumerate(runs):
             evals = read_pairs(run / "eval_reward.csv")
             if (run / "summary.json").exists():
                 evals = [(0.0, json.loads((run / "summary.json").read_text())["initial_eval_reward"])] + evals
