@@ -11,7 +11,8 @@
 #   bash benchmarks/gpu_suite.sh throughput   # issue 3: env-steps/s, all envs, 64..4096 worlds
 #   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM (10-epoch means)
 #   bash benchmarks/gpu_suite.sh train ant 380 [EPOCHS]  # issue 4/6: 3 seeds x {SHAC, SHAC-ASAM, PPO}, time-limited
-#                                             (ALGOS="shac asam looksam ppo" adds LookSAM-ASAM; SEEDS="0 1 2";
+#                                             (ENV may be a comma list, e.g. ant,humanoid: all runs at once;
+#                                             ALGOS="shac asam looksam ppo" adds LookSAM-ASAM; SEEDS="0 1 2";
 #                                             MPS=1 shares the GPU's SMs between the runs; SHAC_ARGS="..."
 #                                             adds options to the SHAC / SHAC-ASAM runs)
 #   bash benchmarks/gpu_suite.sh study ant [ROLLOUTS]    # issue 6: sweeps + sharpness + report on the trained policies
@@ -67,30 +68,35 @@ case "$what" in
         --out "$OUT/profile_${env}_$opt.json" 2>&1 | grep -v -i warn | tail -18
     done ;;
   train)  # ALGOS (default "shac asam ppo"; also "looksam") picks the algorithms, 3 seeds each;
+          # ENV may be a comma list ("ant,humanoid"): every run of every env at once, one tarball per env;
           # MPS=1 starts NVIDIA's multi-process service first, so that the runs' kernels share the GPU's SMs
           # instead of time-slicing it (a latency-bound 64-world kernel uses a few SMs of 132)
-    env=${2:-ant}; secs=${3:-380}; epochs=${4:+--epochs $4}; lim="timeout -s TERM -k 60 ${LIMIT_S:-$((secs + 120))}"  # LIMIT_S: the outer limit of a resumed run
+    envs=${2:-ant}; secs=${3:-380}; epochs=${4:+--epochs $4}; lim="timeout -s TERM -k 60 ${LIMIT_S:-$((secs + 120))}"  # LIMIT_S: the outer limit of a resumed run
     if [ "${MPS:-0}" = 1 ]; then
       export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
       mkdir -p $CUDA_MPS_PIPE_DIRECTORY $CUDA_MPS_LOG_DIRECTORY
       nvidia-cuda-mps-control -d && echo "MPS started" || echo "MPS not available: the runs time-slice the GPU"
     fi
-    common="--env $env --device cuda:0 --time-limit-s $secs --progress-bar false"
     shac_args="$epochs ${SHAC_ARGS:-}"  # e.g. SHAC_ARGS="--cuda-graphs true" (SHAC and SHAC-ASAM runs only)
-    for s in ${SEEDS:-0 1 2}; do
-      for a in ${ALGOS:-shac asam ppo}; do
-        case $a in
-          shac) cmd="examples/train_shac.py $common $shac_args" ;;
-          asam) cmd="examples/train_shac_asam.py $common $shac_args --rho 0.75" ;;
-          looksam) cmd="examples/train_shac_asam.py $common $shac_args --rho 0.75 --optimizer looksam" ;;
-          ppo) cmd="examples/train_ppo.py $common --eval-interval 10" ;;
-        esac
-        $lim python $cmd --seed $s --out runs/${env}_${a}_s$s > runs/${env}_${a}_s$s.log 2>&1 &
+    for env in ${envs//,/ }; do
+      common="--env $env --device cuda:0 --time-limit-s $secs --progress-bar false"
+      for s in ${SEEDS:-0 1 2}; do
+        for a in ${ALGOS:-shac asam ppo}; do
+          case $a in
+            shac) cmd="examples/train_shac.py $common $shac_args" ;;
+            asam) cmd="examples/train_shac_asam.py $common $shac_args --rho 0.75" ;;
+            looksam) cmd="examples/train_shac_asam.py $common $shac_args --rho 0.75 --optimizer looksam" ;;
+            ppo) cmd="examples/train_ppo.py $common --eval-interval 10" ;;
+          esac
+          $lim python $cmd --seed $s --out runs/${env}_${a}_s$s > runs/${env}_${a}_s$s.log 2>&1 &
+        done
       done
     done
     wait
     [ "${MPS:-0}" = 1 ] && echo quit | nvidia-cuda-mps-control 2>/dev/null
-    tar czf "$OUT/${env}_runs.tar.gz" runs/${env}_* ;;  # checkpoints included: a later session can resume
+    for env in ${envs//,/ }; do
+      tar czf "$OUT/${env}_runs.tar.gz" runs/${env}_*  # checkpoints included: a later session can resume
+    done ;;
   study)  # every algorithm with trained policies under runs/ENV_*
     env=${2:-ant}; rollouts=${3:-100}
     declare -A label=([shac]=SHAC [asam]=SHAC-ASAM [looksam]=LookSAM-ASAM [ppo]=PPO)
