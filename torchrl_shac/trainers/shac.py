@@ -283,8 +283,9 @@ class SHACTrainer(TrainingLoop):
         ``cuda_graphs=True`` on a GPU); the loss is read back once."""
         return float(self.critic_fit(data))
 
-    def _carry(self, rollout: TensorDictBase) -> None:
-        nxt = step_mdp(rollout[..., -1]).detach()
+    def _carry(self, nxt: TensorDictBase) -> None:
+        """Keep the window's last next-state (``step_mdp`` of its last step, detached) as the next
+        window's start, resetting the worlds that are done."""
         done = nxt.get("done")
         if done.any():
             nxt.set("_reset", done.clone())
@@ -302,7 +303,13 @@ class SHACTrainer(TrainingLoop):
         rollout = self._rollout(start)
         loss_td = self.loss(rollout)
         metrics = self._actor_update(start, rng, loss_td["loss_actor"])
+        stats = loss_td.select("loss_actor", "reward_mean", "value_target_mean").detach()
         data = rollout.detach()
+        nxt = step_mdp(rollout[..., -1]).detach()
+        # Release the window's autograd graph (its nodes hold the Warp tapes and buffers of every
+        # step) before the critic fit, so that nothing of it is alive, or freed, during the fit's
+        # CUDA-graph capture; this also lowers the fit's peak memory.
+        del rollout, loss_td, start
         if cfg.critic:
             metrics["loss_value"] = self._fit_critic(data)
             self.target_updater.step()
@@ -310,16 +317,16 @@ class SHACTrainer(TrainingLoop):
             self.obs_rms.merge(*self.dist.global_moments(data["observation"]))
             self._sync_obs_norm()
         self.episodes.update(data["next", "reward"].squeeze(-1), data["next", "done"].squeeze(-1))
-        self._carry(rollout)
+        self._carry(nxt)
         self.epoch += 1
         steps = cfg.num_envs * cfg.horizon * self.dist.world_size
         self.env_steps += steps
         dt = time.perf_counter() - t0
         self.wall_clock += dt
         metrics.update(
-            loss_actor=float(loss_td["loss_actor"].detach()),
-            reward_mean=float(loss_td["reward_mean"]),
-            value_target_mean=float(loss_td["value_target_mean"]),
+            loss_actor=float(stats["loss_actor"]),
+            reward_mean=float(stats["reward_mean"]),
+            value_target_mean=float(stats["value_target_mean"]),
             actor_lr=actor_lr,
             epoch_time_s=dt,
             env_steps_per_s=steps / dt,
