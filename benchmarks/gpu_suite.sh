@@ -9,7 +9,8 @@
 #   bash benchmarks/gpu_suite.sh graph        # issue 3: CUDA-graph capture of a window: does it work, what it gains
 #   bash benchmarks/gpu_suite.sh train_ant 400  # issue 4: SHAC on Ant, 3 seeds at once, time-limited
 #   bash benchmarks/gpu_suite.sh throughput   # issue 3: env-steps/s, all envs, 64..4096 worlds
-#   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM (10-epoch means)
+#   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM (10-epoch means),
+#                                             eager critic fit and CUDA-graph replay (GRAPHS=off: eager only)
 #   bash benchmarks/gpu_suite.sh train ant 380 [EPOCHS]  # issue 4/6: 3 seeds x {SHAC, SHAC-ASAM, PPO}, time-limited
 #                                             (ENV may be a comma list, e.g. ant,humanoid: all runs at once;
 #                                             ALGOS="shac asam looksam ppo" adds LookSAM-ASAM; SEEDS="0 1 2";
@@ -59,8 +60,8 @@ case "$what" in
         --device cuda:0 --out "$OUT/tp_$e.json" 2>&1 | grep -v -i warn | tail -6
     done ;;
   epochs)
-    timeout 560 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 10 --cuda-graphs off \
-      --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -16 ;;
+    timeout 560 python benchmarks/shac_epoch_time.py --envs ant humanoid --device cuda:0 --epochs 10 --cuda-graphs "${GRAPHS:-both}" \
+      --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -30 ;;  # GRAPHS=off: the eager critic fit only
   profile)
     env=${2:-ant}
     for opt in adam asam; do

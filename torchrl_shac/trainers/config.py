@@ -106,9 +106,9 @@ class SHACConfig(RunConfig):
     cuda_graphs: bool = False
     """On a CUDA device in a single process, capture the critic fit (all its passes and minibatches)
     in a CUDA graph and replay it each epoch instead of launching ~3,000 small kernels from Python.
-    Ignored on the CPU and under torchrun (eager there). **Experimental, off by default**: on an
-    H100 the fit alone captures and matches eager, but inside this trainer the capture is
-    invalidated (docs/benchmarks.md); ``--cuda-graphs true``."""
+    Ignored on the CPU and under torchrun (eager there). The replayed fit equals the eager one (GPU
+    tests, H100, 2026-12-12), resumes across modes, and is **off by default** until its gain per
+    epoch is measured (docs/benchmarks.md); ``--cuda-graphs true``."""
     target_critic_alpha: float = 0.2
     """Polyak factor: target <- alpha * target + (1 - alpha) * critic, once per epoch."""
     grad_norm: float | None = 1.0

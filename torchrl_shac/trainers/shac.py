@@ -150,13 +150,6 @@ class SHACTrainer(TrainingLoop):
         torch.manual_seed(cfg.seed + 7919 * rank)
         self.actor_opt = self._make_actor_optimizer()
         graph = cfg.cuda_graphs and self.device.type == "cuda" and self.dist.world_size == 1
-        if graph:
-            warnings.warn(
-                "cuda_graphs=True is experimental: on an H100 (2026-12-12) the critic fit's capture was "
-                "invalidated inside SHACTrainer (cudaErrorStreamCaptureInvalidated at its second epoch; see "
-                "docs/benchmarks.md). Pass cuda_graphs=False (the default) for the eager fit.",
-                stacklevel=2,
-            )
         self.critic_opt = torch.optim.Adam(self.critic_params, lr=cfg.critic_lr, betas=cfg.betas, foreach=True,
                                            capturable=graph)
         self.critic_fit = CriticFit(
