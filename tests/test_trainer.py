@@ -223,5 +223,40 @@ def test_rng_state_round_trip_through_a_checkpoint(tmp_path):
     assert all(torch.equal(a, b) for a, b in zip(want, got, strict=True))
 
 
+@pytest.mark.parametrize("optimizer", ["adam", "asam"])
+def test_window_graph_is_released_before_the_critic_fit(tmp_path, optimizer):
+    """The window's rollout, its actor-loss TensorDict and so its autograd graph (whose nodes hold
+    the Warp tapes of every step until the backward) are gone when the critic fit starts: a
+    CUDA-graph capture of the fit failed while they were alive (H100, session 5)."""
+    import gc
+    import weakref
+
+    tr = SHACTrainer(_cfg(tmp_path, optimizer=optimizer, rho=0.1))
+    refs = []
+    rollout, fit = tr._rollout, tr._fit_critic
+
+    def tracked_rollout(start):
+        out = rollout(start)
+        refs.append(weakref.ref(out))
+        refs.append(weakref.ref(out.get(("next", "reward"))))  # a non-leaf tensor of the window's graph
+        return out
+
+    alive = []
+
+    def checked_fit(data):
+        alive.append([r() is not None for r in refs])
+        return fit(data)
+
+    tr._rollout, tr._fit_critic = tracked_rollout, checked_fit
+    gc.disable()  # released by reference counting, not by a collection that happens to run
+    try:
+        for _ in range(2):
+            refs.clear()
+            tr.train_epoch()
+    finally:
+        gc.enable()
+    assert alive and all(len(a) == (4 if optimizer == "asam" else 2) and not any(a) for a in alive), alive
+
+
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
