@@ -76,7 +76,7 @@ case "$what" in
     if [ "${MPS:-0}" = 1 ]; then
       export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
       mkdir -p $CUDA_MPS_PIPE_DIRECTORY $CUDA_MPS_LOG_DIRECTORY
-      nvidia-cuda-mps-control -d && echo "MPS started" || echo "MPS not available: the runs time-slice the GPU"
+      nvidia-cuda-mps-control -d && echo "MPS started" || echo "MPS not started here (already running, or not installed: then the runs time-slice the GPU)"
     fi
     shac_args="$epochs ${SHAC_ARGS:-}"  # e.g. SHAC_ARGS="--cuda-graphs true" (SHAC and SHAC-ASAM runs only)
     for env in ${envs//,/ }; do
