@@ -298,7 +298,7 @@ class SHACTrainer(TrainingLoop):
         metrics = self._actor_update(start, rng, loss_td["loss_actor"])
         stats = loss_td.select("loss_actor", "reward_mean", "value_target_mean").detach()
         data = rollout.detach()
-        nxt = step_mdp(rollout[..., -1]).detach()
+        nxt = step_mdp(data[..., -1])
         # Release the window's autograd graph (its nodes hold the Warp tapes and buffers of every
         # step) before the critic fit, so that nothing of it is alive, or freed, during the fit's
         # CUDA-graph capture; this also lowers the fit's peak memory.
