@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     window(env, start, actions, kind).backward()
 
             def grads() -> torch.Tensor:
-                return torch.cat([t.grad.reshape(-1) for t in leaves])
+                return torch.cat([t.grad.reshape(-1) if t.grad is not None else t.new_zeros(t.numel()) for t in leaves])
 
             row["eager_s"] = measure(eager, args.repeats)
             eager()
