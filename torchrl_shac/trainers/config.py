@@ -103,12 +103,13 @@ class SHACConfig(RunConfig):
     """Passes over the window's data per epoch when fitting the critic."""
     critic_minibatches: int = 4
     """Minibatches per critic pass (minibatch size = num_envs * horizon / critic_minibatches)."""
-    cuda_graphs: bool = False
+    cuda_graphs: bool = True
     """On a CUDA device in a single process, capture the critic fit (all its passes and minibatches)
     in a CUDA graph and replay it each epoch instead of launching ~3,000 small kernels from Python.
     Ignored on the CPU and under torchrun (eager there). The replayed fit equals the eager one (GPU
-    tests, H100, 2026-12-12), resumes across modes, and is **off by default** until its gain per
-    epoch is measured (docs/benchmarks.md); ``--cuda-graphs true``."""
+    tests, H100, 2026-12-12) and resumes across modes; on an H200 it cut a SHAC epoch on Ant from
+    0.469 s to 0.285 s and a SHAC-ASAM epoch from 0.708 s to 0.501 s (docs/benchmarks.md).
+    ``--cuda-graphs false`` for the eager fit."""
     target_critic_alpha: float = 0.2
     """Polyak factor: target <- alpha * target + (1 - alpha) * critic, once per epoch."""
     grad_norm: float | None = 1.0
