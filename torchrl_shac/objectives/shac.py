@@ -271,7 +271,11 @@ class SHACLoss(LossModule):
     def _actor_objective(
         self, reward: torch.Tensor, done: torch.Tensor, terminated: torch.Tensor, next_value: torch.Tensor
     ) -> torch.Tensor:
-        gamma = self.discount.to(reward.device)
+        gamma = self.discount
+        if gamma.device != reward.device:
+            # moved once and kept there (as TorchRL's estimators do): a host-to-device copy per call
+            # would also make the actor loss impossible to capture in a CUDA graph
+            gamma = self.value_estimator.gamma = gamma.to(reward.device)
         h = reward.shape[-2]
         done = done.to(torch.bool)
         boot = done.clone()
