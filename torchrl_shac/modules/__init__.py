@@ -6,5 +6,6 @@ from torchrl_shac.modules.networks import (
     make_shac_actor,
     make_shac_critic,
 )
+from torchrl_shac.modules.tanh_normal import TanhNormal
 
-__all__ = ["make_mlp", "StateIndependentNormalScale", "make_shac_actor", "make_shac_critic"]
+__all__ = ["make_mlp", "StateIndependentNormalScale", "make_shac_actor", "make_shac_critic", "TanhNormal"]

@@ -1,9 +1,9 @@
 """SHAC's actor and critic networks as TorchRL modules.
 
 * :func:`make_mlp`: Linear -> ELU -> LayerNorm blocks, as DiffRL's ``actor_mlp`` / ``critic_mlp``.
-* :func:`make_shac_actor`: a ``ProbabilisticActor`` whose distribution is ``TanhNormal(mu(obs),
-  exp(log_std))`` with a state-independent ``log_std`` (initialised to -1). Sampling is
-  reparameterised, so the action carries the gradient of the env back into the policy; the
+* :func:`make_shac_actor`: a ``ProbabilisticActor`` whose distribution is
+  :class:`~torchrl_shac.modules.tanh_normal.TanhNormal` ``(mu(obs), exp(log_std))`` with a
+  state-independent ``log_std`` (initialised to -1). Sampling is reparameterised, so the action carries the gradient of the env back into the policy; the
   deterministic mode (evaluation) is ``tanh(mu)``.
 * :func:`make_shac_critic`: a ``ValueOperator`` writing ``"state_value"``, orthogonally initialised
   (gain sqrt(2)) with zero biases, as DiffRL's critic.
@@ -17,7 +17,9 @@ from collections.abc import Sequence
 import torch
 from tensordict.nn import InteractionType, TensorDictModule
 from torch import nn
-from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import ProbabilisticActor, ValueOperator
+
+from torchrl_shac.modules.tanh_normal import TanhNormal
 
 __all__ = ["make_mlp", "StateIndependentNormalScale", "make_shac_actor", "make_shac_critic"]
 
@@ -85,8 +87,7 @@ def make_shac_actor(
         module,
         in_keys=["loc", "scale"],
         out_keys=["action"],
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": -1.0, "high": 1.0, "tanh_loc": False},
+        distribution_class=TanhNormal,  # ours: no host synchronisation per step (see its module)
         default_interaction_type=InteractionType.RANDOM,
         return_log_prob=False,
     )
