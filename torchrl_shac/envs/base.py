@@ -372,7 +372,7 @@ class WarpEnv(EnvBase):
         return torch.isfinite(rows).all(-1)
 
     def _count_nonfinite_grad(self, n: torch.Tensor) -> None:
-        self._nonfinite_grads += n
+        self._nonfinite_grads.add_(n)  # in place: no module attribute assignment per step
 
     @property
     def num_nonfinite_resets(self) -> int:
@@ -408,7 +408,8 @@ class WarpEnv(EnvBase):
         next_state = {k: torch.where(keep, v, s.detach()) for (k, v), s in zip(next_state.items(), states)}
         aux = {k: torch.where(keep, v, 0.0) for k, v in aux.items()}
         param_map = dict(zip(self._nominal_params, params))
-        self._last_params = param_map
+        self._last_params.clear()  # updated in place: an attribute assignment on an EnvBase is slow
+        self._last_params.update(param_map)
         full = {**next_state, **aux}
         obs = self._compute_observation(full, action, param_map)
         reward = self._compute_reward(obs, full, action, param_map)
@@ -416,7 +417,7 @@ class WarpEnv(EnvBase):
         if "observation" not in self._aux_dims:  # one that is a simulation output is in ``ok`` already
             ok = ok & torch.isfinite(obs).all(-1)
         bad = ~ok
-        self._nonfinite_resets += bad.sum()
+        self._nonfinite_resets.add_(bad.sum())
         obs = torch.where(bad.unsqueeze(-1), 0.0, obs)
         reward = torch.where(bad, 0.0, reward)
         if self.early_termination:
@@ -426,7 +427,10 @@ class WarpEnv(EnvBase):
         terminated = (terminated | bad).unsqueeze(-1)
         step_count = tensordict.get("step_count") + 1
         truncated = (step_count >= self.episode_length) & ~terminated
-        return TensorDict(
+        # the entries are built here with the env's batch size and device: skip TensorDict's
+        # per-entry validation (about half the cost of building them, on the hot path)
+        td, bs, dev = TensorDict._new_unsafe, self.batch_size, self.device
+        return td(
             {
                 "observation": obs,
                 "reward": reward.unsqueeze(-1),
@@ -434,12 +438,12 @@ class WarpEnv(EnvBase):
                 "terminated": terminated,
                 "truncated": truncated,
                 "step_count": step_count,
-                "state": TensorDict(next_state, batch_size=self.batch_size, device=self.device),
-                "params": TensorDict(param_map, batch_size=self.batch_size, device=self.device),
-                "info": TensorDict({"nonfinite": bad.unsqueeze(-1)}, batch_size=self.batch_size, device=self.device),
+                "state": td(next_state, batch_size=bs, device=dev),
+                "params": td(param_map, batch_size=bs, device=dev),
+                "info": td({"nonfinite": bad.unsqueeze(-1)}, batch_size=bs, device=dev),
             },
-            batch_size=self.batch_size,
-            device=self.device,
+            batch_size=bs,
+            device=dev,
         )
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
