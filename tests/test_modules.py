@@ -72,3 +72,18 @@ def test_shac_actor_step_makes_no_host_synchronisation():
             actor(td.clone())["action"].sum().backward()
         finally:
             torch.cuda.set_sync_debug_mode("default")
+
+
+def test_shac_actor_reads_nothing_back_from_the_device():
+    from host_reads import HostReads
+
+    actor = make_shac_actor(5, 3, (16,))
+    td = TensorDict({"observation": torch.randn(8, 5)}, [8])
+    with set_exploration_type(ExplorationType.RANDOM):
+        actor(td.clone())
+        with HostReads() as reads:
+            actor(td.clone())["action"].sum().backward()
+    assert reads.count == 0, reads.sites
+    with HostReads() as reads:  # TorchRL's TanhNormal reads (high != 1).any() back (why ours exists)
+        TorchRLTanhNormal(torch.zeros(8, 3), torch.ones(8, 3), low=-1.0, high=1.0)
+    assert reads.count >= 1

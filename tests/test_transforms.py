@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import Compose, ParallelEnv, SerialEnv, StepCounter, TransformedEnv
-from torchrl.envs.utils import check_env_specs
+from torchrl.envs.utils import check_env_specs, step_mdp
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
 
 from torchrl_shac.envs import make_env
@@ -532,3 +532,49 @@ class TestPhysicsVariation:
 
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
+
+
+# ---------------------------------------------------------------- StandardObservationNorm
+def test_standard_observation_norm_equals_torchrl_observation_norm():
+    from torchrl.envs import ObservationNorm
+
+    from torchrl_shac.transforms import StandardObservationNorm
+
+    g = torch.Generator().manual_seed(0)
+    loc, scale = torch.randn(5, generator=g), 0.5 + torch.rand(5, generator=g)
+    kw = dict(in_keys=["observation"], out_keys=["observation_norm"])
+    ours = TransformedEnv(make_env("cartpole_swingup", num_envs=3, seed=0), StandardObservationNorm(loc.clone(), scale.clone(), **kw))
+    theirs = TransformedEnv(make_env("cartpole_swingup", num_envs=3, seed=0),
+                            ObservationNorm(loc=loc.clone(), scale=scale.clone(), standard_normal=True, **kw))
+    assert ours.observation_spec == theirs.observation_spec
+    a, b = ours.reset(), theirs.reset()
+    for _ in range(3):
+        assert torch.equal(a["observation_norm"], b["observation_norm"])
+        a["action"] = b["action"] = torch.full((3, 1), 0.5)
+        a, b = step_mdp(ours.step(a)), step_mdp(theirs.step(b))
+    x = torch.randn(4, 5, generator=g)
+    t_ours, t_theirs = ours.transform, theirs.transform
+    assert torch.equal(t_ours._apply_transform(x), t_theirs._apply_transform(x))
+    assert torch.allclose(t_ours._inv_apply_transform(t_ours._apply_transform(x)), x, atol=1e-6)
+    assert torch.equal(t_ours._inv_apply_transform(x), t_theirs._inv_apply_transform(x))
+    check_env_specs(ours)
+    # new statistics are copied in place, as the SHAC trainer does between windows
+    t_ours.loc.copy_(torch.zeros(5))
+    t_ours.scale.copy_(torch.full((5,), 2.0))
+    assert torch.equal(t_ours._apply_transform(x), x / 2)
+
+
+def test_standard_observation_norm_reads_nothing_back_from_the_device():
+    from host_reads import HostReads
+    from torchrl.envs import ObservationNorm
+
+    from torchrl_shac.transforms import StandardObservationNorm
+
+    x = torch.randn(4, 5)
+    kw = dict(in_keys=["observation"])
+    with HostReads() as ours:
+        StandardObservationNorm(torch.zeros(5), torch.ones(5), **kw)._apply_transform(x)
+    with HostReads() as theirs:  # TorchRL's branches on its ``standard_normal`` buffer (this is the point)
+        ObservationNorm(loc=torch.zeros(5), scale=torch.ones(5), standard_normal=True, **kw)._apply_transform(x)
+    assert ours.count == 0, ours.sites
+    assert theirs.count >= 1

@@ -32,7 +32,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs import EnvBase, ObservationNorm, TransformedEnv
+from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from torchrl.objectives import SoftUpdate
 from torchrl.objectives.utils import ValueEstimators
@@ -47,6 +47,7 @@ from torchrl_shac.trainers.critic_fit import CriticFit, restore_optimizer_mode, 
 from torchrl_shac.trainers.distributed import DistributedContext
 from torchrl_shac.trainers.loop import EpisodeTracker, TrainingLoop, make_logger
 from torchrl_shac.trainers.running_stats import RunningMeanStd
+from torchrl_shac.transforms import StandardObservationNorm
 
 __all__ = ["SHACTrainer", "evaluate_policy"]
 
@@ -165,13 +166,12 @@ class SHACTrainer(TrainingLoop):
         self.episodes = EpisodeTracker(cfg.num_envs)
 
     # ------------------------------------------------------------------ construction helpers
-    def _make_obs_norm(self, obs_dim: int) -> ObservationNorm:
-        return ObservationNorm(
+    def _make_obs_norm(self, obs_dim: int) -> StandardObservationNorm:
+        return StandardObservationNorm(
             loc=torch.zeros(obs_dim, device=self.device),
             scale=torch.ones(obs_dim, device=self.device),
             in_keys=["observation"],
             out_keys=[OBS_NORM_KEY],
-            standard_normal=True,
         )
 
     def _make_actor_optimizer(self) -> torch.optim.Optimizer:
