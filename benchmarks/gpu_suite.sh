@@ -17,6 +17,7 @@
 #                                             MPS=1 shares the GPU's SMs between the runs; SHAC_ARGS="..."
 #                                             adds options to the SHAC / SHAC-ASAM runs)
 #   bash benchmarks/gpu_suite.sh study ant [ROLLOUTS]    # issue 6: sweeps + sharpness + report on the trained policies
+#   bash benchmarks/gpu_suite.sh study_rho ant [ROLLOUTS] # issue 6: noise sweep + sharpness of the rho sweep (ALGOS="asam0.25 ..." train)
 # Optional, to skip NVRTC on the device: `python benchmarks/precompile_cuda.py --envs ant humanoid hopper
 # cheetah --cache .warp-cache` here, carry .warp-cache with p1, and `export WARP_CACHE_PATH=$PWD/.warp-cache`.
 # The block-size variants for `blocks` (`precompile_cuda.py --envs ant humanoid --block-dims 16 32 64 --cache
@@ -68,7 +69,8 @@ case "$what" in
       timeout 240 python benchmarks/profile_epoch.py --env "$env" --optimizer $opt --device cuda:0 \
         --out "$OUT/profile_${env}_$opt.json" 2>&1 | grep -v -i warn | tail -18
     done ;;
-  train)  # ALGOS (default "shac asam ppo"; also "looksam") picks the algorithms, 3 seeds each;
+  train)  # ALGOS (default "shac asam ppo"; also "looksam", and "asamR" for SHAC-ASAM at rho R, e.g. "asam0.25
+          # asam0.5 asam1.5" for the rho sweep, runs/ENV_asamR_sS) picks the algorithms, 3 seeds each;
           # ENV may be a comma list ("ant,humanoid"): every run of every env at once, one tarball per env;
           # MPS=1 starts NVIDIA's multi-process service first, so that the runs' kernels share the GPU's SMs
           # instead of time-slicing it (a latency-bound 64-world kernel uses a few SMs of 132)
@@ -86,6 +88,7 @@ case "$what" in
           case $a in
             shac) cmd="examples/train_shac.py $common $shac_args" ;;
             asam) cmd="examples/train_shac_asam.py $common $shac_args --rho 0.75" ;;
+            asam[0-9]*) cmd="examples/train_shac_asam.py $common $shac_args --rho ${a#asam}" ;;  # e.g. asam0.25: the rho sweep
             looksam) cmd="examples/train_shac_asam.py $common $shac_args --rho 0.75 --optimizer looksam" ;;
             ppo) cmd="examples/train_ppo.py $common --eval-interval 10" ;;
           esac
@@ -98,6 +101,22 @@ case "$what" in
     for env in ${envs//,/ }; do
       tar czf "$OUT/${env}_runs.tar.gz" runs/${env}_*  # checkpoints included: a later session can resume
     done ;;
+  study_rho)  # issue 6: reward vs action noise (and the sharpness) of the rho sweep, runs/ENV_asamR_s*
+    env=${2:-ant}; rollouts=${3:-100}
+    args=()
+    for d in $(ls -d runs/${env}_asam[0-9]*_s0 2>/dev/null); do
+      a=$(basename "$d"); a=${a#${env}_}; a=${a%_s0}
+      ps=$(ls runs/${env}_${a}_s*/checkpoints/best_policy.pt 2>/dev/null | paste -sd, -)
+      [ -n "$ps" ] && args+=(--policy "SHAC-ASAM rho ${a#asam}=$ps")
+    done
+    ps=$(ls runs/${env}_asam_s*/checkpoints/best_policy.pt 2>/dev/null | paste -sd, -)
+    [ -n "$ps" ] && args+=(--policy "SHAC-ASAM rho 0.75=$ps")
+    ps=$(ls runs/${env}_shac_s*/checkpoints/best_policy.pt 2>/dev/null | paste -sd, -)
+    [ -n "$ps" ] && args+=(--policy "SHAC=$ps")
+    timeout 560 python -m torchrl_shac.evaluation --env "$env" --out "$OUT/study_rho_$env" --rollouts "$rollouts" \
+      --friction 0.75 --contact-factors 1 --sharpness-rho 0.5 --device cuda:0 --no-progress-bar "${args[@]}" \
+      2>&1 | grep -v -i warn | tail -5
+    tar czf "$OUT/study_rho_$env.tar.gz" -C "$OUT" "study_rho_$env" ;;
   study)  # every algorithm with trained policies under runs/ENV_*
     env=${2:-ant}; rollouts=${3:-100}
     declare -A label=([shac]=SHAC [asam]=SHAC-ASAM [looksam]=LookSAM-ASAM [ppo]=PPO)
