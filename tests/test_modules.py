@@ -31,7 +31,7 @@ def test_tanh_normal_equals_torchrl_tanh_normal_on_unit_bounds():
     assert a.abs().max() < 1.0  # strictly inside: log_prob stays finite
     ga = torch.autograd.grad((a * torch.arange(6.0)).sum(), (loc, scale))
     gb = torch.autograd.grad((b * torch.arange(6.0)).sum(), (loc, scale))
-    for x, y in zip(ga, gb):
+    for x, y in zip(ga, gb, strict=True):
         assert torch.equal(x, y)
 
 
