@@ -260,3 +260,26 @@ def test_window_graph_is_released_before_the_critic_fit(tmp_path, optimizer):
 
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
+
+
+def test_window_reads_the_device_only_in_torchrl(tmp_path):
+    """On a GPU every device-to-host read stalls the host until the device drains. The SHAC window
+    (actor, observation normalisation, env steps, the actor loss and its backward) reads nothing
+    itself; what is left is TorchRL's: ``rollout`` checking for done worlds after each step, and the
+    TD(lambda) targets of the loss's forward."""
+    from host_reads import HostReads
+
+    trainer = SHACTrainer(_cfg(tmp_path, horizon=8))
+    trainer.train_epoch()  # warm-up (lazy initialisations)
+    start = trainer._window_start()
+    with HostReads() as in_rollout:
+        rollout = trainer._rollout(start)
+    with HostReads() as in_loss:
+        trainer.loss(rollout)["loss_actor"].backward()
+    # the innermost frame of each read: torchrl/envs/common.py (rollout), torchrl/objectives/value/*
+    assert in_rollout.count <= 2 * 8 + 2
+    assert all(site.startswith("common.py") for site in in_rollout.sites), in_rollout.sites
+    assert all(site.split(":")[0] in ("functional.py", "utils.py") for site in in_loss.sites), in_loss.sites
+    with HostReads() as in_actor_loss:
+        trainer.loss.loss_actor(trainer._rollout(trainer._window_start())).backward()
+    assert all(site.startswith("common.py") for site in in_actor_loss.sites), in_actor_loss.sites
