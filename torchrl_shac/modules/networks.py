@@ -3,8 +3,9 @@
 * :func:`make_mlp`: Linear -> ELU -> LayerNorm blocks, as DiffRL's ``actor_mlp`` / ``critic_mlp``.
 * :func:`make_shac_actor`: a ``ProbabilisticActor`` whose distribution is
   :class:`~torchrl_shac.modules.tanh_normal.TanhNormal` ``(mu(obs), exp(log_std))`` with a
-  state-independent ``log_std`` (initialised to -1). Sampling is reparameterised, so the action carries the gradient of the env back into the policy; the
-  deterministic mode (evaluation) is ``tanh(mu)``.
+  state-independent ``log_std`` (initialised to -1). Sampling is reparameterised, so the action
+  carries the gradient of the env back into the policy; the deterministic mode (evaluation) is
+  ``tanh(mu)``.
 * :func:`make_shac_critic`: a ``ValueOperator`` writing ``"state_value"``, orthogonally initialised
   (gain sqrt(2)) with zero biases, as DiffRL's critic.
 """
