@@ -258,10 +258,6 @@ def test_window_graph_is_released_before_the_critic_fit(tmp_path, optimizer):
     assert alive and all(len(a) == (4 if optimizer == "asam" else 2) and not any(a) for a in alive), alive
 
 
-if __name__ == "__main__":
-    pytest.main([__file__, "-q"])
-
-
 def test_window_reads_the_device_only_in_torchrl(tmp_path):
     """On a GPU every device-to-host read stalls the host until the device drains. The SHAC window
     (actor, observation normalisation, env steps, the actor loss and its backward) reads nothing
@@ -283,3 +279,7 @@ def test_window_reads_the_device_only_in_torchrl(tmp_path):
     with HostReads() as in_actor_loss:
         trainer.loss.loss_actor(trainer._rollout(trainer._window_start())).backward()
     assert all(site.startswith("common.py") for site in in_actor_loss.sites), in_actor_loss.sites
+
+
+if __name__ == "__main__":
+    pytest.main([__file__, "-q"])

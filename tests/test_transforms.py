@@ -530,10 +530,6 @@ class TestPhysicsVariation:
             PhysicsVariation.random(gravity=(1.0, 2.0, 3.0))
 
 
-if __name__ == "__main__":
-    pytest.main([__file__, "-q"])
-
-
 # ---------------------------------------------------------------- StandardObservationNorm
 def test_standard_observation_norm_equals_torchrl_observation_norm():
     from torchrl.envs import ObservationNorm
@@ -578,3 +574,7 @@ def test_standard_observation_norm_reads_nothing_back_from_the_device():
         ObservationNorm(loc=torch.zeros(5), scale=torch.ones(5), standard_normal=True, **kw)._apply_transform(x)
     assert ours.count == 0, ours.sites
     assert theirs.count >= 1
+
+
+if __name__ == "__main__":
+    pytest.main([__file__, "-q"])
