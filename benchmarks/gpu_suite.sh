@@ -34,6 +34,11 @@ set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
 OUT=${OUT:-/tmp/gpu_out}; mkdir -p "$OUT" runs
 what=${1:?usage: gpu_suite.sh throughput|epochs|train ENV SECONDS|study ENV}
+args=()
+add_policy() {  # add_policy LABEL RUN: "--policy LABEL=runs/RUN_s0/...,runs/RUN_s1/..." onto args, if any
+  local ps; ps=$(ls runs/"$2"_s*/checkpoints/best_policy.pt 2>/dev/null | paste -sd, -)
+  [ -n "$ps" ] && args+=(--policy "$1=$ps")
+}
 case "$what" in
   fused)  # issue 3: the fused solver at 64..4096 worlds (cold start, throughput, kernel times), then the GPU tests
     timeout 120 python benchmarks/first_step_time.py --envs ant humanoid --device cuda:0 2>&1 | grep -v -i warn \
@@ -103,16 +108,12 @@ case "$what" in
     done ;;
   study_rho)  # issue 6: reward vs action noise (and the sharpness) of the rho sweep, runs/ENV_asamR_s*
     env=${2:-ant}; rollouts=${3:-100}
-    args=()
     for d in $(ls -d runs/${env}_asam[0-9]*_s0 2>/dev/null); do
       a=$(basename "$d"); a=${a#${env}_}; a=${a%_s0}
-      ps=$(ls runs/${env}_${a}_s*/checkpoints/best_policy.pt 2>/dev/null | paste -sd, -)
-      [ -n "$ps" ] && args+=(--policy "SHAC-ASAM rho ${a#asam}=$ps")
+      add_policy "SHAC-ASAM rho ${a#asam}" "${env}_$a"
     done
-    ps=$(ls runs/${env}_asam_s*/checkpoints/best_policy.pt 2>/dev/null | paste -sd, -)
-    [ -n "$ps" ] && args+=(--policy "SHAC-ASAM rho 0.75=$ps")
-    ps=$(ls runs/${env}_shac_s*/checkpoints/best_policy.pt 2>/dev/null | paste -sd, -)
-    [ -n "$ps" ] && args+=(--policy "SHAC=$ps")
+    add_policy "SHAC-ASAM rho 0.75" "${env}_asam"
+    add_policy SHAC "${env}_shac"
     timeout 560 python -m torchrl_shac.evaluation --env "$env" --out "$OUT/study_rho_$env" --rollouts "$rollouts" \
       --friction 0.75 --contact-factors 1 --sharpness-rho 0.5 --device cuda:0 --no-progress-bar "${args[@]}" \
       2>&1 | grep -v -i warn | tail -5
@@ -120,11 +121,7 @@ case "$what" in
   study)  # every algorithm with trained policies under runs/ENV_*
     env=${2:-ant}; rollouts=${3:-100}
     declare -A label=([shac]=SHAC [asam]=SHAC-ASAM [looksam]=LookSAM-ASAM [ppo]=PPO)
-    args=()
-    for a in shac asam looksam ppo; do
-      ps=$(ls runs/${env}_${a}_s*/checkpoints/best_policy.pt 2>/dev/null | paste -sd, -)
-      [ -n "$ps" ] && args+=(--policy "${label[$a]}=$ps")
-    done
+    for a in shac asam looksam ppo; do add_policy "${label[$a]}" "${env}_$a"; done
     timeout 560 python -m torchrl_shac.evaluation --env "$env" --out "$OUT/study_$env" --rollouts "$rollouts" \
       --device cuda:0 --no-progress-bar "${args[@]}" 2>&1 | grep -v -i warn | tail -5
     tar czf "$OUT/study_$env.tar.gz" -C "$OUT" "study_$env" ;;
