@@ -6,8 +6,8 @@ Two measurements on one trainer (DiffRL's config for the env, no evaluation), af
 epochs:
 
 * **phases**: the mean time of each part of ``SHACTrainer.train_epoch`` over ``--epochs`` epochs —
-  the rollout (forward through env and policy), the actor update (backward through the window; for
-  SHAC-ASAM also the second rollout and backward), the critic fit, the carry to the next window —
+  the actor update (the window's forward through env and policy and its backward, for SHAC-ASAM
+  twice, and the optimiser step), the TD(lambda) targets, the critic fit —
   each followed by a device synchronisation so that GPU work is charged to the phase that queued
   it. The sum is therefore >= the unsynchronised epoch time (``epoch_s``, measured first), and
   their difference is the overlap the synchronisations removed.
@@ -31,7 +31,7 @@ import torch
 
 from torchrl_shac.trainers import SHACConfig, SHACTrainer
 
-PHASES = ("_rollout", "_actor_update", "_fit_critic", "_carry")
+PHASES = ("_actor_update", "_fit_critic")
 
 
 def _sync(device: torch.device) -> None:

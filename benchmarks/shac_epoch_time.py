@@ -9,7 +9,7 @@ that a drift of the machine (clocks, other load) falls on all three alike. Each 
 backward, the ASAM re-simulation where it applies, 16 x 4 critic minibatches, target update. Use a
 multiple of LookSAM's k (5) for ``--epochs``: its ascent runs every k-th epoch. ``--cuda-graphs both``
 times every optimiser twice, with the critic fit replayed from a CUDA graph (``SHACConfig.cuda_graphs``) and
-eagerly. Prints a Markdown
+eagerly; ``--window-graph both`` likewise for the actor window (``SHACConfig.window_cuda_graph``). Prints a Markdown
 table with the mean and std of the epoch times and the ratios of the means to SHAC, and writes
 JSON (``--out``, with every epoch's time).
 """
@@ -66,16 +66,20 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--cuda-graphs", choices=("on", "off", "both"), default="off",
                    help="the critic fit replayed from a CUDA graph (SHACConfig.cuda_graphs), eager, or both "
                         "(each ratio is then to the SHAC row of the same mode)")
+    p.add_argument("--window-graph", choices=("on", "off", "both"), default="off",
+                   help="the actor window replayed from a CUDA graph (SHACConfig.window_cuda_graph), eager, or both")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
-    modes = {"on": [True], "off": [False], "both": [True, False]}[args.cuda_graphs]
+    on_off = {"on": [True], "off": [False], "both": [True, False]}
+    modes = [(c, w) for w in on_off[args.window_graph] for c in on_off[args.cuda_graphs]]
     rows = []
     for env in args.envs:
         configs, baseline = {}, {}  # label -> config overrides, label -> the SHAC label of its mode
-        for graphs in modes:
-            suffix = " [critic graph]" if graphs else ""
+        for graphs, window in modes:
+            suffix = {(False, False): "", (True, False): " [critic graph]", (False, True): " [window graph]",
+                      (True, True): " [critic + window graphs]"}[graphs, window]
             for label, kw in OPTIMIZERS.items():
-                configs[label + suffix] = {**kw, "cuda_graphs": graphs,
+                configs[label + suffix] = {**kw, "cuda_graphs": graphs, "window_cuda_graph": window,
                                            **({"num_envs": args.num_envs} if args.num_envs else {})}
                 baseline[label + suffix] = "SHAC" + suffix
         times = time_epochs_interleaved(env, args.device, args.epochs, configs)
@@ -84,6 +88,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             base = statistics.mean(times[baseline[label]])
             cfg = SHACConfig.for_env(env, **configs[label])
             row = {"env": env, "algorithm": label, "cuda_graphs": configs[label]["cuda_graphs"],
+                   "window_cuda_graph": configs[label]["window_cuda_graph"],
                    "time_per_epoch_s": t, "std_s": statistics.pstdev(ts),
                    "ratio_to_shac": t / base, "env_steps_per_s": cfg.num_envs * cfg.horizon / t, "epoch_times_s": ts}
             rows.append(row)

@@ -48,3 +48,76 @@ def test_cuda_trainer_epoch(tmp_path):
                              progress_bar=False, out_dir=str(tmp_path), eval_interval=0)
     summary = SHACTrainer(cfg).train()
     assert summary["epochs"] == 2 and summary["device"] == "cuda:0"
+
+
+def _window_parts(name: str):
+    from torchrl.envs import TransformedEnv
+    from torchrl.objectives import ValueEstimators
+
+    from torchrl_shac.modules import make_shac_actor, make_shac_critic
+    from torchrl_shac.objectives import SHACLoss
+    from torchrl_shac.transforms import StandardObservationNorm
+
+    # short episodes and early termination: worlds reset inside every window
+    base = make_env(name, num_envs=64, device="cuda:0", seed=0, episode_length=12)
+    obs_dim = base.observation_spec["observation"].shape[-1]
+    norm = StandardObservationNorm(torch.zeros(obs_dim, device="cuda:0"), torch.ones(obs_dim, device="cuda:0"),
+                                   in_keys=["observation"], out_keys=["observation_norm"])
+    env = TransformedEnv(base, norm)
+    actor = make_shac_actor(obs_dim, base.action_dim, (64, 64), obs_key="observation_norm").to("cuda:0")
+    loss = SHACLoss(actor, make_shac_critic(obs_dim, (64,), obs_key="observation_norm")).to("cuda:0")
+    loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.99, lmbda=0.95)
+    return env, actor, loss
+
+
+@pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant"] if n in list_envs()])
+def test_captured_window_replays_the_eager_window(name):
+    """The window replayed from a CUDA graph (resets inside it, exploration noise, backward) equals the
+    eager window from the same start and random state, and restoring the random state replays the
+    same noise (what SHAC-ASAM's second pass needs)."""
+    from torchrl_shac.trainers.actor_window import ActorWindow
+    from torchrl_shac.trainers.checkpoint import rng_state, set_rng_state
+
+    env, actor, loss = _window_parts(name)
+    gen = env.base_env._generator
+    dev = torch.device("cuda:0")
+    eager = ActorWindow(env, actor, loss, horizon=16)
+    graphed = ActorWindow(env, actor, loss, horizon=16, cuda_graph=True)
+    start = env.reset()
+    for _ in range(3):  # warm-up, capture, replay
+        state = rng_state(dev, gen)
+        for p in actor.parameters():
+            p.grad = None
+        ref, ref_loss, ref_last = eager(start)
+        ref_grads = [p.grad.clone() for p in actor.parameters()]
+        set_rng_state(state, dev, gen)
+        for p in actor.parameters():
+            p.grad = None
+        out, out_loss, out_last = graphed(start)
+        torch.cuda.synchronize()
+        assert bool(ref["next", "done"].any())
+        torch.testing.assert_close(out["next", "reward"], ref["next", "reward"])
+        torch.testing.assert_close(out["action"], ref["action"])
+        torch.testing.assert_close(out_last["observation"], ref_last["observation"])
+        torch.testing.assert_close(out_loss, ref_loss)
+        for p, g in zip(actor.parameters(), ref_grads):
+            torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
+        start = ref_last
+    assert graphed._graph is not None, "the window was not captured"
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "asam"])
+def test_trainer_with_the_captured_window_matches_the_eager_trainer(tmp_path, optimizer):
+    from torchrl_shac.trainers import SHACConfig, SHACTrainer
+
+    def run(graph: bool):
+        cfg = SHACConfig.for_env("cartpole_swingup", num_envs=16, horizon=8, epochs=5, eval_envs=4,
+                                 critic_minibatches=2, device="cuda:0", optimizer=optimizer, rho=0.1,
+                                 logger="none", progress_bar=False, out_dir=str(tmp_path / str(graph)),
+                                 eval_interval=0, window_cuda_graph=graph, env_kwargs={"episode_length": 6})
+        tr = SHACTrainer(cfg)
+        tr.train()
+        assert (tr.window._graph is not None) == graph
+        return torch.cat([p.detach().reshape(-1) for p in tr.actor.parameters()])
+
+    torch.testing.assert_close(run(True), run(False), rtol=1e-4, atol=1e-5)

@@ -71,17 +71,19 @@ def test_resume_equals_uninterrupted_run(tmp_path, optimizer):
 def test_asam_resimulates_the_same_window(tmp_path):
     trainer = SHACTrainer(_cfg(tmp_path, optimizer="asam", rho=0.5))
     calls = []
-    original = trainer._rollout
+    original = trainer.window.rollout
+    env_generator = trainer.env.base_env._generator
 
     def spy(start):
-        calls.append((start.clone(), torch.get_rng_state().clone()))
+        calls.append((start.clone(), torch.get_rng_state().clone(), env_generator.get_state()))
         return original(start)
 
-    trainer._rollout = spy
+    trainer.window.rollout = spy
     trainer.train_epoch()
     assert len(calls) == 2, "SHAC-ASAM simulates the window twice"
-    (s1, rng1), (s2, rng2) = calls
+    (s1, rng1, env1), (s2, rng2, env2) = calls
     assert torch.equal(rng1, rng2), "the second pass must replay the same exploration noise"
+    assert torch.equal(env1, env2), "and the same initial states of the worlds reset inside the window"
     for key in s1.keys(True, True):
         assert torch.equal(s1[key], s2[key]), key
     assert trainer.env_steps == 8 * 8, "the window is counted once"
@@ -91,19 +93,20 @@ def test_asam_with_zero_rho_replays_bitwise(tmp_path):
     """With rho = 0 the perturbed rollout is the first one again, bit for bit."""
     trainer = SHACTrainer(_cfg(tmp_path, optimizer="asam", rho=0.0))
     outs = []
-    original = trainer._rollout
-    trainer._rollout = lambda start: outs.append(original(start)) or outs[-1]
+    original = trainer.window.rollout
+    trainer.window.rollout = lambda start: outs.append(original(start)) or outs[-1]
     trainer.train_epoch()
-    a, b = outs
+    (a, last_a), (b, last_b) = outs
     assert torch.equal(a["action"], b["action"])
     assert torch.equal(a["next", "reward"], b["next", "reward"])
+    assert torch.equal(last_a["state", "joint_q"], last_b["state", "joint_q"])
 
 
 def test_looksam_does_the_second_pass_every_k_epochs(tmp_path):
     trainer = SHACTrainer(_cfg(tmp_path, optimizer="looksam", looksam_k=3))
     n = []
-    original = trainer._rollout
-    trainer._rollout = lambda start: n.append(1) or original(start)
+    original = trainer.window.rollout
+    trainer.window.rollout = lambda start: n.append(1) or original(start)
     for _ in range(4):
         trainer.train_epoch()
     assert len(n) == 4 + 2  # ascent passes at epochs 0 and 3
@@ -233,13 +236,13 @@ def test_window_graph_is_released_before_the_critic_fit(tmp_path, optimizer):
 
     tr = SHACTrainer(_cfg(tmp_path, optimizer=optimizer, rho=0.1))
     refs = []
-    rollout, fit = tr._rollout, tr._fit_critic
+    rollout, fit = tr.window.rollout, tr._fit_critic
 
     def tracked_rollout(start):
-        out = rollout(start)
+        out, last = rollout(start)
         refs.append(weakref.ref(out))
         refs.append(weakref.ref(out.get(("next", "reward"))))  # a non-leaf tensor of the window's graph
-        return out
+        return out, last
 
     alive = []
 
@@ -247,7 +250,7 @@ def test_window_graph_is_released_before_the_critic_fit(tmp_path, optimizer):
         alive.append([r() is not None for r in refs])
         return fit(data)
 
-    tr._rollout, tr._fit_critic = tracked_rollout, checked_fit
+    tr.window.rollout, tr._fit_critic = tracked_rollout, checked_fit
     gc.disable()  # released by reference counting, not by a collection that happens to run
     try:
         for _ in range(2):
@@ -258,27 +261,22 @@ def test_window_graph_is_released_before_the_critic_fit(tmp_path, optimizer):
     assert alive and all(len(a) == (4 if optimizer == "asam" else 2) and not any(a) for a in alive), alive
 
 
-def test_window_reads_the_device_only_in_torchrl(tmp_path):
-    """On a GPU every device-to-host read stalls the host until the device drains. The SHAC window
-    (actor, observation normalisation, env steps, the actor loss and its backward) reads nothing
-    itself; what is left is TorchRL's: ``rollout`` checking for done worlds after each step, and the
-    TD(lambda) targets of the loss's forward."""
+def test_window_makes_no_host_reads(tmp_path):
+    """On a GPU every device-to-host read stalls the host until the device drains, and none can be
+    captured in a CUDA graph. The SHAC window (actor, observation normalisation, env steps, the
+    resets of done worlds, the actor loss and its backward) reads nothing; the only reads left in an
+    epoch's actor part are TorchRL's TD(lambda) targets."""
     from host_reads import HostReads
 
-    trainer = SHACTrainer(_cfg(tmp_path, horizon=8))
+    trainer = SHACTrainer(_cfg(tmp_path, horizon=8, env_kwargs={"episode_length": 5}))  # episodes end in the window
     trainer.train_epoch()  # warm-up (lazy initialisations)
-    start = trainer._window_start()
-    with HostReads() as in_rollout:
-        rollout = trainer._rollout(start)
-    with HostReads() as in_loss:
-        trainer.loss(rollout)["loss_actor"].backward()
-    # the innermost frame of each read: torchrl/envs/common.py (rollout), torchrl/objectives/value/*
-    assert in_rollout.count <= 2 * 8 + 2
-    assert all(site.startswith("common.py") for site in in_rollout.sites), in_rollout.sites
-    assert all(site.split(":")[0] in ("functional.py", "utils.py") for site in in_loss.sites), in_loss.sites
-    with HostReads() as in_actor_loss:
-        trainer.loss.loss_actor(trainer._rollout(trainer._window_start())).backward()
-    assert all(site.startswith("common.py") for site in in_actor_loss.sites), in_actor_loss.sites
+    with HostReads() as in_window:
+        data, _, last = trainer.window(trainer._window_start())
+    assert in_window.count == 0, in_window.sites
+    assert bool(data["next", "done"].any()), "the window must have reset worlds for the test to mean anything"
+    with HostReads() as in_targets:
+        trainer.loss.value_targets(data)
+    assert all(site.split(":")[0] in ("functional.py", "utils.py") for site in in_targets.sites), in_targets.sites
 
 
 if __name__ == "__main__":

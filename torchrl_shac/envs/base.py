@@ -19,7 +19,8 @@ The contract, in one place:
   env's own ``torch.Generator``; worlds that are not reset keep their tensors (and graph). Physics
   parameters given in the reset TensorDict are used; otherwise a full reset takes the env's
   defaults (the nominal values, or those given to :meth:`set_physics_params`) and a partial reset
-  (TorchRL's auto-reset) keeps each world's parameters of the last step.
+  (TorchRL's auto-reset) keeps each world's parameters of the last step. :meth:`reset_done` is
+  the partial reset of the done worlds without a host synchronisation (CUDA-graph capturable).
 * **Non-finite safety.** A world whose state, observation or reward becomes NaN/inf keeps its
   previous (finite) state, gets reward 0 and ``terminated=True`` (so TorchRL resets it), is flagged
   in ``("info", "nonfinite")`` and counted in :attr:`num_nonfinite_resets`; its gradients are zeroed
@@ -447,13 +448,8 @@ class WarpEnv(EnvBase):
         )
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
-        n, dev = self.num_envs, self.device
-        mask = None
         masked = tensordict is not None and "_reset" in tensordict.keys()
-        if masked:
-            mask = tensordict.get("_reset").reshape(n)
-            if bool(mask.all()):
-                mask = None
+        mask = tensordict.get("_reset").reshape(self.num_envs) if masked else None
         # a world keeps its parameters through a partial (auto-)reset: TorchRL strips all but the
         # reset keys from the reset tensordict there, so the env remembers the last step's values
         fallback = self._last_params if masked and self._last_params else self._default_params
@@ -461,31 +457,63 @@ class WarpEnv(EnvBase):
         for k, default in fallback.items():
             given = None if tensordict is None else tensordict.get(("params", k), None)
             params[k] = default.clone() if given is None else self._validated_param(k, given)
+        keep = tensordict if masked and ("state", self.state_keys[0]) in tensordict.keys(True) else None
+        return self._reset_worlds(params, mask, keep)
+
+    def reset_done(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Reset the worlds of ``tensordict`` whose ``"done"`` is set; the others keep their entries.
+
+        The auto-reset of a window that must not synchronise the host with the device (TorchRL's
+        ``step_and_maybe_reset`` reads ``done`` back, and a CUDA graph cannot capture a read):
+        initial states are drawn for every world and selected with ``torch.where``, so the call
+        launches the same kernels whichever worlds are done. Each world keeps its physics
+        parameters, as in a partial reset.
+
+        Args:
+            tensordict: a root TensorDict of this env (e.g. ``step_mdp`` of a step's output) with
+                ``"done"``, ``("state", ...)``, ``("params", ...)``, ``"observation"`` and
+                ``"step_count"``.
+
+        Returns:
+            A new TensorDict with the env's reset entries; other entries of ``tensordict`` (an
+            action, a transform's output) are not carried over.
+        """
+        mask = tensordict.get("done").reshape(self.num_envs)
+        params = {k: tensordict.get(("params", k)) for k in self.param_keys}
+        return self._reset_worlds(params, mask, tensordict)
+
+    def _reset_worlds(
+        self, params: dict[str, torch.Tensor], mask: torch.Tensor | None, keep: TensorDictBase | None
+    ) -> TensorDictBase:
+        """Initial states for the worlds in ``mask`` (all if ``None``); with ``keep``, the other
+        worlds keep its state, observation and step count. Reads nothing back from the device."""
+        n, dev = self.num_envs, self.device
         init = self._sample_initial_state(n, self._generator)
         zero_action = torch.zeros((n, self.action_dim), dtype=torch.float32, device=dev)
         obs = self._compute_observation(init, zero_action, params)
         state = dict(init)
         step_count = torch.zeros((n, 1), dtype=torch.int64, device=dev)
-        if mask is not None and ("state", self.state_keys[0]) in tensordict.keys(True):
+        if mask is not None and keep is not None:
             m = mask.unsqueeze(-1)
-            state = {k: torch.where(m, v, tensordict.get(("state", k))) for k, v in state.items()}
-            if "observation" in tensordict.keys():
-                obs = torch.where(m, obs, tensordict.get("observation"))
-            if "step_count" in tensordict.keys():
-                step_count = torch.where(m, step_count, tensordict.get("step_count"))
+            state = {k: torch.where(m, v, keep.get(("state", k))) for k, v in state.items()}
+            if "observation" in keep.keys():
+                obs = torch.where(m, obs, keep.get("observation"))
+            if "step_count" in keep.keys():
+                step_count = torch.where(m, step_count, keep.get("step_count"))
         false = torch.zeros((n, 1), dtype=torch.bool, device=dev)
-        return TensorDict(
+        td, bs = TensorDict._new_unsafe, self.batch_size
+        return td(
             {
                 "observation": obs,
                 "step_count": step_count,
-                "state": TensorDict(state, batch_size=self.batch_size, device=dev),
-                "params": TensorDict(params, batch_size=self.batch_size, device=dev),
-                "info": TensorDict({"nonfinite": false.clone()}, batch_size=self.batch_size, device=dev),
+                "state": td(state, batch_size=bs, device=dev),
+                "params": td(params, batch_size=bs, device=dev),
+                "info": td({"nonfinite": false.clone()}, batch_size=bs, device=dev),
                 "done": false.clone(),
                 "terminated": false.clone(),
                 "truncated": false.clone(),
             },
-            batch_size=self.batch_size,
+            batch_size=bs,
             device=dev,
         )
 

@@ -224,11 +224,9 @@ class SHACLoss(LossModule):
         Writes the detached TD(lambda) targets into ``tensordict[value_target]``.
         """
         loss_actor, next_value = self._actor_loss_and_next_value(tensordict)
-        with torch.no_grad():
-            data = tensordict.detach()
-            target = self.value_estimator.value_estimate(data, next_value=next_value.detach())
+        data = tensordict.detach()
+        target = self.value_targets(data, next_value=next_value)
         tensordict.set(self.tensor_keys.value_target, target)
-        data.set(self.tensor_keys.value_target, target)
         loss_value = self.loss_value(data)
         td_out = TensorDict(
             {
@@ -242,6 +240,28 @@ class SHACLoss(LossModule):
         )
         self._clear_weakrefs(tensordict, td_out, "critic_network_params", "target_critic_network_params")
         return td_out
+
+    @torch.no_grad()
+    def value_targets(self, tensordict: TensorDictBase, *, next_value: torch.Tensor | None = None) -> torch.Tensor:
+        """The detached TD(lambda) targets of a rollout ``[*B, h]``, also written into
+        ``tensordict[value_target]`` (what :meth:`loss_value` regresses on).
+
+        Args:
+            tensordict: the rollout (its gradients are not used).
+
+        Keyword Args:
+            next_value: the target critic's value of every next state, if already computed (e.g.
+                by the actor loss); evaluated here otherwise.
+
+        Returns:
+            The targets, shaped like the reward.
+        """
+        data = tensordict.detach()
+        if next_value is None:
+            next_value = self._next_value(data.get("next"))
+        target = self.value_estimator.value_estimate(data, next_value=next_value.detach())
+        tensordict.set(self.tensor_keys.value_target, target)
+        return target
 
     def loss_actor(self, tensordict: TensorDictBase) -> torch.Tensor:
         """The actor loss alone (no critic targets): what SHAC-ASAM re-evaluates at perturbed weights."""
@@ -257,16 +277,19 @@ class SHACLoss(LossModule):
         reward = nxt.get(self.tensor_keys.reward)
         done = nxt.get(self.tensor_keys.done)
         terminated = nxt.get(self.tensor_keys.terminated, done)
-        # the bootstrap value of every next state: target critic, gradients through the observation
-        next_value = self._critic(nxt, self.target_critic_network_params)
-        if not self.bootstrap:
-            next_value = torch.zeros_like(next_value)
+        next_value = self._next_value(nxt)
         if next_value.shape != reward.shape:
             raise ValueError(
                 f"the critic's {self.tensor_keys.value!r} has shape {tuple(next_value.shape)} but the reward has "
                 f"{tuple(reward.shape)}; the critic must output one value per step (trailing dim 1)."
             )
         return self._actor_objective(reward, done, terminated, next_value), next_value
+
+    def _next_value(self, nxt: TensorDictBase) -> torch.Tensor:
+        """The bootstrap value of every next state: the target critic, with gradients through the
+        observation (zeros without ``bootstrap``)."""
+        next_value = self._critic(nxt, self.target_critic_network_params)
+        return next_value if self.bootstrap else torch.zeros_like(next_value)
 
     def _actor_objective(
         self, reward: torch.Tensor, done: torch.Tensor, terminated: torch.Tensor, next_value: torch.Tensor

@@ -110,6 +110,14 @@ class SHACConfig(RunConfig):
     tests, H100, 2026-12-12) and resumes across modes; on an H200 it cut a SHAC epoch on Ant from
     0.469 s to 0.285 s and a SHAC-ASAM epoch from 0.708 s to 0.501 s (docs/benchmarks.md).
     ``--cuda-graphs false`` for the eager fit."""
+    window_cuda_graph: bool = False
+    """On a CUDA device, capture the actor's window (every step forward, the actor loss and its
+    backward) in a CUDA graph on the second epoch and replay it afterwards, SHAC-ASAM's second pass
+    included (:class:`~torchrl_shac.trainers.actor_window.ActorWindow`). Ant at 64 worlds on an H200:
+    20,794 env-steps/s replayed against 9,248 eagerly (``benchmarks/graph_capture.py``). A window
+    that cannot be captured (an env or transform that synchronises) warns and runs eagerly. Off by
+    default until the replayed training run is checked against the eager one on a GPU; ignored on
+    the CPU. ``--window-cuda-graph true`` to use it."""
     target_critic_alpha: float = 0.2
     """Polyak factor: target <- alpha * target + (1 - alpha) * critic, once per epoch."""
     grad_norm: float | None = 1.0

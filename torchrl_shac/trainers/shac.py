@@ -4,13 +4,15 @@ One epoch, top to bottom (``SHACTrainer.train_epoch``):
 
 1. Take the window's start TensorDict: the last state of the previous window (graph cut), with
    observations normalised by the statistics frozen for this window.
-2. Roll the stochastic actor out for ``horizon`` steps through the differentiable env
-   (``env.rollout(..., break_when_any_done=False)``); finished worlds reset inside the window.
-3. ``SHACLoss`` gives the actor loss (backpropagated through the rollout) and TD(lambda) targets.
-4. Actor update: Adam (SHAC), or the sharpness-aware two-pass update (SHAC-ASAM): perturb the
+2. Roll the stochastic actor out for ``horizon`` steps through the differentiable env; finished
+   worlds reset inside the window. ``SHACLoss``'s actor loss is backpropagated through the rollout
+   into the actor (:class:`~torchrl_shac.trainers.actor_window.ActorWindow`: no host
+   synchronisation, replayed from one CUDA graph with ``window_cuda_graph=True`` on a GPU).
+3. Actor update: Adam (SHAC), or the sharpness-aware two-pass update (SHAC-ASAM): perturb the
    actor to ``theta + eps``, re-simulate the *same* window (same start state, same exploration
    noise, same frozen normaliser), and step with that gradient. LookSAM does the second pass
    only every k-th epoch and reuses the sharpness direction in between.
+4. TD(lambda) targets of the unperturbed window (target critic, ``SHACLoss.value_targets``).
 5. Critic: ``critic_iterations`` passes over ``critic_minibatches`` shuffled minibatches of the
    unperturbed window's states and targets (:class:`~torchrl_shac.trainers.critic_fit.CriticFit`;
    replayed from one CUDA graph with ``cuda_graphs=True`` on a GPU); then a Polyak update of the
@@ -41,6 +43,7 @@ from torchrl_shac.envs import make_env
 from torchrl_shac.modules import make_shac_actor, make_shac_critic
 from torchrl_shac.objectives import SHACLoss
 from torchrl_shac.optim import ASAM, SAM, LookSAM
+from torchrl_shac.trainers.actor_window import ActorWindow
 from torchrl_shac.trainers.checkpoint import rng_state, save_checkpoint, set_rng_state
 from torchrl_shac.trainers.config import SHACConfig
 from torchrl_shac.trainers.critic_fit import CriticFit, restore_optimizer_mode, set_group_lr
@@ -158,6 +161,8 @@ class SHACTrainer(TrainingLoop):
             minibatches=cfg.critic_minibatches, max_grad_norm=cfg.grad_norm, cuda_graph=graph,
             average_gradients=None if graph else self.dist.average_gradients,
         )
+        self.window = ActorWindow(self.env, self.actor, self.loss, horizon=cfg.horizon,
+                                  cuda_graph=cfg.window_cuda_graph and self.device.type == "cuda")
         name = f"{cfg.env}_{cfg.optimizer}_s{cfg.seed}"
         self.logger = make_logger(cfg.logger, name, self.out_dir, wandb_project=cfg.wandb_project) \
             if self.dist.is_main else None
@@ -208,10 +213,9 @@ class SHACTrainer(TrainingLoop):
         return self.obs_norm(self._carried.clone(False))
 
     def _rollout(self, start: TensorDictBase) -> TensorDictBase:
-        with set_exploration_type(ExplorationType.RANDOM):
-            return self.env.rollout(
-                self.config.horizon, self.actor, tensordict=start, auto_reset=False, break_when_any_done=False
-            )
+        """The window from ``start`` as a gradient-carrying ``[num_envs, horizon]`` rollout (what
+        the actor pass backpropagates through; for inspection and tests)."""
+        return self.window.rollout(start)[0]
 
     def _set_lr(self) -> float:
         cfg = self.config
@@ -229,11 +233,20 @@ class SHACTrainer(TrainingLoop):
         return torch.nn.utils.clip_grad_norm_(params, max_norm)
 
     # ------------------------------------------------------------------ one epoch
-    def _actor_update(self, start: TensorDictBase, rng: dict[str, Any], loss_actor: torch.Tensor) -> dict[str, float]:
+    def _actor_update(self, start: TensorDictBase, rng: dict[str, Any]) -> tuple[dict[str, float], tuple]:
+        """The actor pass at ``theta`` (and, sharpness-aware, at ``theta + eps``) and the step;
+        returns the metrics and the unperturbed pass's ``(rollout, loss_actor, last)``."""
         opt = self.actor_opt
         opt.zero_grad(set_to_none=True)
-        loss_actor.backward()
+        first = self.window(start)
         self.dist.average_gradients(self.actor_params)
+        metrics = self._step_actor(start, rng)
+        return metrics, first
+
+    def _step_actor(self, start: TensorDictBase, rng: dict[str, Any]) -> dict[str, float]:
+        """Clip and step with the gradient at ``theta`` in ``p.grad``; sharpness-aware, first
+        re-run the window at ``theta + eps`` from the same start and random state."""
+        opt = self.actor_opt
         metrics: dict[str, float] = {}
         if isinstance(opt, SAM) and not (isinstance(opt, LookSAM) and not opt.needs_ascent()):
             first_norm = self._clip(self.actor_params)
@@ -242,9 +255,7 @@ class SHACTrainer(TrainingLoop):
             opt.first_step(zero_grad=True)
             self._set_rng_state(rng)  # the same exploration noise and resets as the first pass
             with torch.enable_grad():
-                perturbed = self._rollout(start)
-                loss_perturbed = self.loss.loss_actor(perturbed)
-                loss_perturbed.backward()
+                _, loss_perturbed, _ = self.window(start)
             self.dist.average_gradients(self.actor_params)
             grad_norm = self._clip(self.actor_params)
             if not torch.isfinite(grad_norm):
@@ -276,16 +287,6 @@ class SHACTrainer(TrainingLoop):
         ``cuda_graphs=True`` on a GPU); the loss is read back once."""
         return float(self.critic_fit(data))
 
-    def _carry(self, nxt: TensorDictBase) -> None:
-        """Keep the window's last next-state (``step_mdp`` of its last step, detached) as the next
-        window's start, resetting the worlds that are done."""
-        done = nxt.get("done")
-        if done.any():
-            nxt.set("_reset", done.clone())
-            nxt = self.env.reset(nxt)
-            nxt.exclude("_reset", inplace=True)
-        self._carried = nxt
-
     def train_epoch(self) -> dict[str, float]:
         """One SHAC / SHAC-ASAM epoch (see the module docstring); returns its metrics."""
         cfg = self.config
@@ -293,16 +294,12 @@ class SHACTrainer(TrainingLoop):
         actor_lr = self._set_lr()
         start = self._window_start()
         rng = self._rng_state()
-        rollout = self._rollout(start)
-        loss_td = self.loss(rollout)
-        metrics = self._actor_update(start, rng, loss_td["loss_actor"])
-        stats = loss_td.select("loss_actor", "reward_mean", "value_target_mean").detach()
-        data = rollout.detach()
-        nxt = step_mdp(data[..., -1])
-        # Release the window's autograd graph (its nodes hold the Warp tapes and buffers of every
-        # step) before the critic fit, so that nothing of it is alive, or freed, during the fit's
-        # CUDA-graph capture; this also lowers the fit's peak memory.
-        del rollout, loss_td, start
+        # the window's autograd graph (its nodes hold the Warp tapes and buffers of every step) is
+        # released inside the pass, before the critic fit: nothing of it is alive, or freed, during
+        # the fit's CUDA-graph capture, and the fit's peak memory is lower
+        metrics, (data, loss_actor, last) = self._actor_update(start, rng)
+        del start
+        target = self.loss.value_targets(data)
         if cfg.critic:
             metrics["loss_value"] = self._fit_critic(data)
             self.target_updater.step()
@@ -310,16 +307,16 @@ class SHACTrainer(TrainingLoop):
             self.obs_rms.merge(*self.dist.global_moments(data["observation"]))
             self._sync_obs_norm()
         self.episodes.update(data["next", "reward"].squeeze(-1), data["next", "done"].squeeze(-1))
-        self._carry(nxt)
+        self._carried = last  # the next window starts where this one ended (done worlds reset)
         self.epoch += 1
         steps = cfg.num_envs * cfg.horizon * self.dist.world_size
         self.env_steps += steps
         dt = time.perf_counter() - t0
         self.wall_clock += dt
         metrics.update(
-            loss_actor=float(stats["loss_actor"]),
-            reward_mean=float(stats["reward_mean"]),
-            value_target_mean=float(stats["value_target_mean"]),
+            loss_actor=float(loss_actor),
+            reward_mean=float(data["next", "reward"].mean()),
+            value_target_mean=float(target.mean()),
             actor_lr=actor_lr,
             epoch_time_s=dt,
             env_steps_per_s=steps / dt,
@@ -368,6 +365,7 @@ class SHACTrainer(TrainingLoop):
         self.critic_opt.load_state_dict(state["critic_opt"])
         restore_optimizer_mode(self.critic_opt, capturable=self.critic_fit.cuda_graph)
         self.critic_fit.reset()
+        self.window.reset()
         self.obs_rms.load_state_dict(state["obs_rms"])
         self._sync_obs_norm()
         self._load_counters(state)
