@@ -7,7 +7,7 @@ epochs:
 
 * **phases**: the mean time of each part of ``SHACTrainer.train_epoch`` over ``--epochs`` epochs —
   the actor update (the window's forward through env and policy and its backward, for SHAC-ASAM
-  twice, and the optimiser step), the TD(lambda) targets, the critic fit —
+  twice, and the optimiser step), the critic fit (the rest, TD(lambda) targets included, is "other") —
   each followed by a device synchronisation so that GPU work is charged to the phase that queued
   it. The sum is therefore >= the unsynchronised epoch time (``epoch_s``, measured first), and
   their difference is the overlap the synchronisations removed.

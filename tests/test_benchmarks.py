@@ -40,7 +40,7 @@ def test_shac_epoch_time(tmp_path):
 def test_profile_epoch(tmp_path):
     result = _load("profile_epoch").main(["--env", "cartpole_swingup", "--optimizer", "asam", "--epochs", "1",
                                           "--num-envs", "4", "--out", str(tmp_path / "p.json")])
-    assert set(result["phases_s"]) == {"rollout", "actor_update", "fit_critic", "carry", "other"}
+    assert set(result["phases_s"]) == {"actor_update", "fit_critic", "other"}
     assert result["top_cpu"] and result["epoch_s"] > 0
 
 

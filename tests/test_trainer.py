@@ -273,6 +273,7 @@ def test_window_makes_no_host_reads(tmp_path):
     with HostReads() as in_window:
         data, _, last = trainer.window(trainer._window_start())
     assert in_window.count == 0, in_window.sites
+    assert in_window.uploads == 0, in_window.upload_sites  # nor any tensor built from host data
     assert bool(data["next", "done"].any()), "the window must have reset worlds for the test to mean anything"
     with HostReads() as in_targets:
         trainer.loss.value_targets(data)

@@ -148,10 +148,11 @@ class CartpoleSwingUpEnv(WarpEnv):
             q, qd = q_next, qd_next
 
     def _sample_initial_state(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        start = torch.tensor([0.0, math.pi], device=self.device).expand(n, 2)
-        q = start + self.uniform(n, 2, -math.pi / 2, math.pi / 2)
+        # no tensor from host data here: a CUDA graph of a window with resets cannot capture the upload
+        q = self.uniform(n, 2, -math.pi / 2, math.pi / 2)
+        q[:, 1] += math.pi  # the pole starts hanging down
         qd = self.uniform(n, 2, -0.25, 0.25)
-        return {"joint_q": q.contiguous(), "joint_qd": qd}
+        return {"joint_q": q, "joint_qd": qd}
 
     def _compute_observation(self, state, action, params) -> torch.Tensor:
         q, qd = state["joint_q"], state["joint_qd"]

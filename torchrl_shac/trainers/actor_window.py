@@ -19,6 +19,7 @@ pass ran 20,794 env-steps/s against 9,248 eagerly (``benchmarks/graph_capture.py
 
 from __future__ import annotations
 
+import traceback
 import warnings
 
 import torch
@@ -50,7 +51,7 @@ class ActorWindow:
         >>> from torchrl_shac.envs import make_env
         >>> from torchrl_shac.modules import make_shac_actor, make_shac_critic
         >>> from torchrl_shac.objectives import SHACLoss
-        >>> from torchrl_shac.trainers.actor_window import ActorWindow
+        >>> from torchrl_shac.trainers import ActorWindow
         >>> env = make_env("cartpole_swingup", num_envs=4, seed=0)
         >>> actor = make_shac_actor(5, 1, (16,))
         >>> loss = SHACLoss(actor, make_shac_critic(5, (16,)))
@@ -75,6 +76,7 @@ class ActorWindow:
         self.params = [p for p in actor.parameters() if p.requires_grad]
         self.cuda_graph = bool(cuda_graph) and torch.device(env.device).type == "cuda"
         self._calls = 0
+        self.capture_error: str | None = None  # the traceback of a capture that failed
         self._graph: torch.cuda.CUDAGraph | None = None
         self._static: dict | None = None
 
@@ -87,7 +89,10 @@ class ActorWindow:
     def rollout(self, start: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
         """The window from ``start``: the ``[num_envs, horizon]`` rollout, carrying the graph, and
         the TensorDict the next window starts from (done worlds reset)."""
-        td = start
+        # through the same reset as every later step, so that all steps carry the same entries
+        # (a start from env.reset() or an older checkpoint may hold others); no world of a
+        # window's start is done, so nothing is reset here
+        td = self._reset_done(start.copy())
         steps = []
         with set_exploration_type(ExplorationType.RANDOM):
             for _ in range(self.horizon):
@@ -127,6 +132,7 @@ class ActorWindow:
             try:
                 self._capture(start)
             except Exception as err:  # noqa: BLE001 - anything that stops a capture: run eagerly
+                self.capture_error = traceback.format_exc()
                 warnings.warn(
                     f"ActorWindow: the window could not be captured in a CUDA graph ({type(err).__name__}: "
                     f"{str(err)[:300]}); running it eagerly.",
@@ -139,7 +145,7 @@ class ActorWindow:
                     p.grad = None
                 return self._pass(start)
         s = self._static
-        s["start"].update_(start)
+        _load_static(s["start"], start)
         for p, g in zip(self.params, s["grads"]):
             p.grad = g  # the graph writes these tensors; an optimiser's zero_grad may have dropped them
         self._graph.replay()
@@ -158,7 +164,7 @@ class ActorWindow:
 
     def _capture(self, start: TensorDictBase) -> None:
         device = torch.device(self.env.device)
-        static_start = start.clone()
+        static_start = _static_copy(start)
         torch.cuda.synchronize(device)
         graph = torch.cuda.CUDAGraph()
         graph.register_generator_state(self.base_env._generator)
@@ -169,3 +175,25 @@ class ActorWindow:
         self._graph = graph
         self._static = {"start": static_start, "rollout": rollout, "loss": loss, "last": last,
                         "grads": [p.grad for p in self.params]}
+
+
+def _static_copy(td: TensorDictBase) -> TensorDictBase:
+    """Dense copies of every entry of ``td`` (an expanded input would give a buffer that cannot be
+    written into), the graph's static input."""
+    return td.apply(lambda t: torch.empty_like(t, memory_format=torch.contiguous_format).copy_(t))
+
+
+def _load_static(static: TensorDictBase, td: TensorDictBase) -> None:
+    """Copy ``td``'s entries into the static buffers, entry by entry.
+
+    Raises:
+        KeyError: naming the entry, if ``td`` lacks one the graph was captured with.
+    """
+    for key, buf in static.items(True, True):
+        value = td.get(key, None)
+        if value is None:
+            raise KeyError(
+                f"the window's start lacks {key!r}, which the captured graph reads; start every window from "
+                "the previous window's last TensorDict (or env.reset()), or call ActorWindow.reset() to re-capture."
+            )
+        buf.copy_(value)
