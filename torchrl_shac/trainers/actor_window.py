@@ -155,12 +155,19 @@ class ActorWindow:
         """The first pass, eagerly on a side stream (lazy initialisations, Warp module loads and
         library handles happen here, not during capture)."""
         device = torch.device(self.env.device)
-        side = torch.cuda.Stream(device=device)
+        side = self._side_stream()
         side.wait_stream(torch.cuda.current_stream(device))
         with torch.cuda.stream(side):
             out = self._pass(start)
         torch.cuda.current_stream(device).wait_stream(side)
         return out
+
+    def _side_stream(self) -> torch.cuda.Stream:
+        """One stream for the warm-up and the capture: autograd nodes that outlive a pass (a
+        parameter's gradient accumulator) then belong to the stream the graph is captured on."""
+        if getattr(self, "_stream", None) is None:
+            self._stream = torch.cuda.Stream(device=torch.device(self.env.device))
+        return self._stream
 
     def _capture(self, start: TensorDictBase) -> None:
         device = torch.device(self.env.device)
@@ -170,7 +177,7 @@ class ActorWindow:
         graph.register_generator_state(self.base_env._generator)
         for p in self.params:
             p.grad = None  # allocated inside the graph's pool by the captured backward, then rewritten
-        with torch.cuda.graph(graph):
+        with torch.cuda.graph(graph, stream=self._side_stream()):
             rollout, loss, last = self._pass(static_start)
         self._graph = graph
         self._static = {"start": static_start, "rollout": rollout, "loss": loss, "last": last,
