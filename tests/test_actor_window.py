@@ -90,8 +90,9 @@ def test_window_start_with_extra_entries():
     window = ActorWindow(env, actor, loss, horizon=4)
     start = env.reset()
     start["value_target"] = torch.zeros(4, 1)
-    data, _, _ = window(start)
+    data, _, last = window(start)
     assert data.batch_size == (4, 4) and "value_target" not in data.keys()
+    assert set(window.start_keys) <= set(last.keys(True, True)), "a window's end is the next one's start"
 
 
 def test_window_argument_errors():

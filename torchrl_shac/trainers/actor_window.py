@@ -73,6 +73,9 @@ class ActorWindow:
         self.env, self.base_env = env, base
         self.transform = env.transform if isinstance(env, TransformedEnv) else None
         self.actor, self.loss, self.horizon = actor, loss, horizon
+        #: the entries of a start TensorDict that the window reads (the others are ignored)
+        self.start_keys = ["observation", "step_count", "done", *[("state", k) for k in base.state_keys],
+                           *[("params", k) for k in base.param_keys]]
         self.params = [p for p in actor.parameters() if p.requires_grad]
         self.cuda_graph = bool(cuda_graph) and torch.device(env.device).type == "cuda"
         self._calls = 0
@@ -89,10 +92,10 @@ class ActorWindow:
     def rollout(self, start: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
         """The window from ``start``: the ``[num_envs, horizon]`` rollout, carrying the graph, and
         the TensorDict the next window starts from (done worlds reset)."""
-        # through the same reset as every later step, so that all steps carry the same entries
-        # (a start from env.reset() or an older checkpoint may hold others); no world of a
-        # window's start is done, so nothing is reset here
-        td = self._reset_done(start.copy())
+        # only the entries a step reads, through the same reset as every later step, so that all
+        # steps carry the same entries (a start from env.reset() or an older checkpoint may hold
+        # others); no world of a window's start is done, so nothing is reset here
+        td = self._reset_done(start.select(*self.start_keys))
         steps = []
         with set_exploration_type(ExplorationType.RANDOM):
             for _ in range(self.horizon):
@@ -171,7 +174,7 @@ class ActorWindow:
 
     def _capture(self, start: TensorDictBase) -> None:
         device = torch.device(self.env.device)
-        static_start = _static_copy(start)
+        static_start = _static_copy(start.select(*self.start_keys))
         torch.cuda.synchronize(device)
         graph = torch.cuda.CUDAGraph()
         graph.register_generator_state(self.base_env._generator)
