@@ -13,6 +13,10 @@ windows as ``benchmarks/env_throughput.py``), each forward + backward:
   backpropagated into the actor. No episode ends inside the window (no early termination, long
   episodes): TorchRL's rollout and reset synchronise with the host, so a captured *training*
   window needs resets without them; this measures what capture would gain once it has them.
+* ``actor_window``: the trainer's own window, :class:`~torchrl_shac.trainers.ActorWindow`
+  (stochastic actor, the done worlds reset inside it with ``reset_done``, ``loss_actor``,
+  backward), eager against ``cuda_graph=True`` (replays include copying the start in and the
+  outputs out); both from the same random state, so their gradients must agree.
 
 Each is timed eagerly, then captured with ``torch.cuda.graph`` (after a warm-up on a side stream)
 and timed by replaying the graph. A capture that fails is reported with its error: that names
@@ -80,13 +84,53 @@ def shac_parts(env, hidden=(128, 64, 32)):
     return actor, loss
 
 
+def actor_window_row(name: str, env, actor, loss, start, args) -> dict:
+    """The ``actor_window`` row: the trainer's window, eager and replayed, from one random state."""
+    from torchrl_shac.trainers import ActorWindow
+    from torchrl_shac.trainers.checkpoint import rng_state, set_rng_state
+
+    dev = torch.device(args.device)
+    params = list(actor.parameters())
+    row = {"env": name, "num_envs": args.num_envs, "horizon": args.horizon, "window": "actor_window"}
+    windows = {"eager": ActorWindow(env, actor, loss, horizon=args.horizon),
+               "graph": ActorWindow(env, actor, loss, horizon=args.horizon, cuda_graph=True)}
+    state = rng_state(dev, env._generator)
+    grads = {}
+    for mode, w in windows.items():
+        def run(w=w):
+            set_rng_state(state, dev, env._generator)
+            for p in params:
+                p.grad = None
+            w(start)
+
+        for _ in range(2):  # the graph's warm-up and capture; the eager window's warm-up
+            run()
+        row[f"{mode}_s"] = measure(run, args.repeats)
+        run()
+        _sync()
+        grads[mode] = torch.cat([p.grad.reshape(-1) for p in params]).clone()
+        row[f"{mode}_env_steps_per_s"] = args.num_envs * args.horizon / row[f"{mode}_s"]
+    row["captured"] = windows["graph"]._graph is not None
+    if not row["captured"]:
+        row["capture_error"] = (windows["graph"].capture_error or "")[-2000:]
+    row["grad_max_abs_diff"] = float((grads["graph"] - grads["eager"]).abs().max())
+    row["grad_max_abs"] = float(grads["eager"].abs().max())
+    row["speedup"] = row["eager_s"] / row["graph_s"]
+    return row
+
+
+def _sync() -> None:
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+
+
 def measure(fn, repeats: int) -> float:
     fn()
-    torch.cuda.synchronize()
+    _sync()
     t0 = time.perf_counter()
     for _ in range(repeats):
         fn()
-    torch.cuda.synchronize()
+    _sync()
     return (time.perf_counter() - t0) / repeats
 
 
@@ -153,9 +197,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 row["graph_env_steps_per_s"] = args.num_envs * args.horizon / row["graph_s"]
             rows.append(row)
             print(json.dumps(row), flush=True)
-            if args.out:
-                with open(args.out, "w") as f:
-                    json.dump({"device": torch.cuda.get_device_name(args.device), "rows": rows}, f, indent=1)
+        rows.append(actor_window_row(name, env, actor, loss, start, args))
+        print(json.dumps(rows[-1]), flush=True)
+        if args.out:
+            with open(args.out, "w") as f:
+                json.dump({"device": torch.cuda.get_device_name(args.device), "rows": rows}, f, indent=1)
     return rows
 
 

@@ -65,7 +65,7 @@ def test_window_resets_done_worlds_and_matches_its_loss():
     again = loss.loss_actor(rollout)
     again.backward()
     assert torch.equal(again.detach(), loss_actor)
-    for p, g in zip(actor.parameters(), grads):
+    for p, g in zip(actor.parameters(), grads, strict=True):
         assert torch.equal(p.grad, g) and g.abs().sum() > 0
 
 
@@ -111,7 +111,8 @@ def test_static_buffers_are_dense_and_checked():
     static = _static_copy(td)
     assert static["a"].is_contiguous() and static["a"].data_ptr() != expanded.data_ptr()
     _load_static(static, TensorDict({"a": torch.ones(4, 3), "b": {"c": torch.ones(4, dtype=torch.int64)}}, [4]))
-    assert torch.equal(static["a"], torch.ones(4, 3)) and torch.equal(static["b", "c"], torch.ones(4, dtype=torch.int64))
+    assert torch.equal(static["a"], torch.ones(4, 3))
+    assert torch.equal(static["b", "c"], torch.ones(4, dtype=torch.int64))
     with pytest.raises(KeyError, match="lacks"):
         _load_static(static, TensorDict({"a": torch.ones(4, 3)}, [4]))
 

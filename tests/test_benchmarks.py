@@ -54,6 +54,21 @@ def test_graph_capture_needs_cuda():
         _load("graph_capture").main(["--device", "cpu"])
 
 
+def test_graph_capture_actor_window_row_on_the_cpu():
+    """The ``actor_window`` row's two windows start from one random state: on the CPU (no graph)
+    their gradients are equal."""
+    import argparse
+
+    from torchrl_shac.envs import make_env
+
+    gc = _load("graph_capture")
+    env = make_env("cartpole_swingup", num_envs=2, seed=0, episode_length=3)
+    actor, loss = gc.shac_parts(env, hidden=(16,))
+    args = argparse.Namespace(num_envs=2, horizon=4, repeats=1, device="cpu")
+    row = gc.actor_window_row("cartpole_swingup", env, actor, loss, env.reset(), args)
+    assert row["captured"] is False and row["grad_max_abs_diff"] == 0.0 and row["grad_max_abs"] > 0
+
+
 def test_graph_capture_shac_window_runs_eagerly():
     """The SHAC window the script captures on a GPU, run eagerly on the CPU: its actor gradient is
     finite and not zero, and equals env.rollout's (deterministic actions, no episode end)."""

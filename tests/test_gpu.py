@@ -100,7 +100,7 @@ def test_captured_window_replays_the_eager_window(name):
         torch.testing.assert_close(out["action"], ref["action"])
         torch.testing.assert_close(out_last["observation"], ref_last["observation"])
         torch.testing.assert_close(out_loss, ref_loss)
-        for p, g in zip(actor.parameters(), ref_grads):
+        for p, g in zip(actor.parameters(), ref_grads, strict=True):
             torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
         start = ref_last
     assert graphed._graph is not None, "the window was not captured"

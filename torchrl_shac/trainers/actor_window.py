@@ -149,7 +149,7 @@ class ActorWindow:
                 return self._pass(start)
         s = self._static
         _load_static(s["start"], start)
-        for p, g in zip(self.params, s["grads"]):
+        for p, g in zip(self.params, s["grads"], strict=True):
             p.grad = g  # the graph writes these tensors; an optimiser's zero_grad may have dropped them
         self._graph.replay()
         return s["rollout"].clone(), s["loss"].clone(), s["last"].clone()
