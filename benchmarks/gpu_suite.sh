@@ -7,6 +7,7 @@
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
 #   bash benchmarks/gpu_suite.sh graph        # issue 3: CUDA-graph capture of a window: does it work, what it gains
+#   bash benchmarks/gpu_suite.sh window       # issue 3: the trainer's window in a CUDA graph: GPU tests, then Ant epoch times
 #   bash benchmarks/gpu_suite.sh train_ant 400  # issue 4: SHAC on Ant, 3 seeds at once, time-limited
 #   bash benchmarks/gpu_suite.sh throughput   # issue 3: env-steps/s, all envs, 64..4096 worlds
 #   bash benchmarks/gpu_suite.sh epochs       # issue 5: time per epoch SHAC / SHAC-ASAM / LookSAM (10-epoch means),
@@ -50,6 +51,11 @@ case "$what" in
     timeout 540 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
       --block-dims 16 32 64 256 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks.json" \
       2>&1 | grep -v -i warn | tail -36 ;;
+  window)  # issue 3: ActorWindow(cuda_graph=True): replayed = eager (tests), then the epoch time with it (~3 min)
+    timeout 200 python -m pytest -q -m gpu tests/test_gpu.py -k window -p no:cacheprovider 2>&1 | tail -15 \
+      | tee "$OUT/pytest_window.txt"
+    timeout 200 python benchmarks/shac_epoch_time.py --envs ant --device cuda:0 --epochs 10 --cuda-graphs on \
+      --window-graph both --out "$OUT/epoch_time_window.json" 2>&1 | grep -v -i warn | tail -9 ;;
   graph)  # issue 3: can the window be captured in a CUDA graph (raw and through TorchRL), and the gain
     timeout 400 python benchmarks/graph_capture.py --envs ant humanoid --num-envs 64 --device cuda:0 \
       --out "$OUT/graph_capture.json" 2>&1 | grep -v -i warn | tail -8 ;;
