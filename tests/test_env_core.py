@@ -288,6 +288,31 @@ def test_params_stay_through_auto_reset():
     assert env.reset()["params", "gravity"].tolist() == [4.0] * N, "a full reset restores the defaults"
 
 
+def test_reset_done_resets_only_the_done_worlds_without_host_reads():
+    from host_reads import HostReads
+
+    env = _env()
+    td = env.reset()
+    td["params", "gravity"] = torch.tensor([1.0, 2.0, 3.0])
+    td["action"] = torch.full((N, 1), 0.5)
+    td = step_mdp(env.step(td))
+    td["done"] = torch.tensor([[True], [False], [True]])
+    with HostReads() as reads:
+        out = env.reset_done(td)
+    assert reads.count == 0 and reads.uploads == 0, (reads.sites, reads.upload_sites)
+    assert out["step_count"].flatten().tolist() == [0, 1, 0]
+    assert not out["done"].any() and not out["truncated"].any()
+    kept = torch.tensor([False, True, False])
+    assert torch.equal(out["state", "joint_q"][kept], td["state", "joint_q"][kept])
+    assert torch.equal(out["observation"][kept], td["observation"][kept])
+    assert not torch.equal(out["state", "joint_q"][~kept], td["state", "joint_q"][~kept])
+    assert out["params", "gravity"].tolist() == [1.0, 2.0, 3.0], "each world keeps its physics parameters"
+    # a reset world's observation is that of its new state
+    obs = env._compute_observation({k: out["state", k] for k in env.state_keys}, torch.zeros(N, 1),
+                                   {k: out["params", k] for k in env.param_keys})
+    torch.testing.assert_close(out["observation"][~kept], obs[~kept])
+
+
 def test_reset_through_transformed_env_honours_params():
     from torchrl.envs import ObservationNorm, TransformedEnv
 
