@@ -105,6 +105,67 @@ def test_window_argument_errors():
         ActorWindow(ContinuousActionVecMockEnv(), actor, loss, horizon=4)
 
 
+def _replay_on_the_cpu(window: ActorWindow) -> None:
+    """Make ``window`` take its CUDA-graph path on the CPU: the "capture" runs the pass on static
+    buffers, and each "replay" re-runs it and writes the results into those same buffers, as a
+    replayed graph does. What this checks is the path's bookkeeping (static start, gradients
+    re-attached after an optimiser dropped them, outputs copied out, SHAC-ASAM's second pass)."""
+
+    def capture(start):
+        static_start = _static_copy(start.select(*window.start_keys))
+        for p in window.params:
+            p.grad = None
+        # a capture draws no random numbers (graph-safe generators advance only when it is replayed)
+        gen = window.base_env._generator
+        cpu, env_state = torch.get_rng_state(), gen.get_state()
+        rollout, loss, last = window._pass(static_start)
+        torch.set_rng_state(cpu)
+        gen.set_state(env_state)
+        grads = [p.grad for p in window.params]
+
+        class Replay:
+            def replay(self):
+                for p in window.params:
+                    p.grad = None
+                r, l_, la = window._pass(static_start)
+                rollout.update_(r)
+                loss.copy_(l_)
+                last.update_(la)
+                for buf, p in zip(grads, window.params, strict=True):
+                    buf.copy_(p.grad)
+                    p.grad = buf
+
+        window._graph = Replay()
+        window._static = {"start": static_start, "rollout": rollout, "loss": loss, "last": last, "grads": grads}
+
+    window.cuda_graph = True
+    window._warm_up = window._pass
+    window._capture = capture
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "asam"])
+def test_trainer_on_the_graph_path_equals_the_eager_trainer(tmp_path, optimizer):
+    """The trainer through the window's replay path (emulated on the CPU) ends bit for bit where the
+    eager trainer ends, SHAC-ASAM's second pass and episode ends inside the windows included."""
+    from torchrl_shac.trainers import SHACConfig, SHACTrainer
+
+    def run(graph_path: bool):
+        cfg = SHACConfig.for_env("cartpole_swingup", num_envs=4, horizon=6, epochs=5, eval_envs=2,
+                                 critic_minibatches=2, optimizer=optimizer, rho=0.2, logger="none",
+                                 progress_bar=False, out_dir=str(tmp_path / str(graph_path)), eval_interval=0,
+                                 env_kwargs={"episode_length": 5})
+        tr = SHACTrainer(cfg)
+        if graph_path:
+            _replay_on_the_cpu(tr.window)
+        tr.train()
+        assert (tr.window._graph is not None) == graph_path
+        return torch.cat([p.detach().reshape(-1) for p in tr.actor.parameters()]), tr._carried
+
+    (a, carried_a), (b, carried_b) = run(True), run(False)
+    assert torch.equal(a, b)
+    assert torch.equal(carried_a["observation"], carried_b["observation"])
+
+
 def test_static_buffers_are_dense_and_checked():
     expanded = torch.zeros(3).expand(4, 3)
     td = TensorDict({"a": expanded, "b": {"c": torch.arange(4)}}, [4])
