@@ -95,6 +95,7 @@ def test_captured_window_replays_the_eager_window(name):
             p.grad = None
         out, out_loss, out_last = graphed(start)
         torch.cuda.synchronize()
+        assert graphed.capture_error is None, graphed.capture_error
         assert bool(ref["next", "done"].any())
         torch.testing.assert_close(out["next", "reward"], ref["next", "reward"])
         torch.testing.assert_close(out["action"], ref["action"])
@@ -103,7 +104,7 @@ def test_captured_window_replays_the_eager_window(name):
         for p, g in zip(actor.parameters(), ref_grads, strict=True):
             torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
         start = ref_last
-    assert graphed._graph is not None, "the window was not captured"
+    assert graphed._graph is not None, f"the window was not captured:\n{graphed.capture_error}"
 
 
 @pytest.mark.parametrize("optimizer", ["adam", "asam"])
@@ -117,7 +118,7 @@ def test_trainer_with_the_captured_window_matches_the_eager_trainer(tmp_path, op
                                  eval_interval=0, window_cuda_graph=graph, env_kwargs={"episode_length": 6})
         tr = SHACTrainer(cfg)
         tr.train()
-        assert (tr.window._graph is not None) == graph
+        assert (tr.window._graph is not None) == graph, tr.window.capture_error
         return torch.cat([p.detach().reshape(-1) for p in tr.actor.parameters()])
 
     torch.testing.assert_close(run(True), run(False), rtol=1e-4, atol=1e-5)
