@@ -25,7 +25,7 @@ import warnings
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 __all__ = ["ActorWindow"]
 
@@ -101,7 +101,9 @@ class ActorWindow:
             for _ in range(self.horizon):
                 td = self.env.step(self.actor(td))
                 steps.append(td)
-                td = self._reset_done(step_mdp(td))
+                # the next step's input is the step's "next" entries (what step_mdp would keep of
+                # them; the reset below rebuilds the TensorDict, so the rest would be dropped anyway)
+                td = self._reset_done(td.get("next").copy())
         return torch.stack(steps, dim=1), td
 
     def _reset_done(self, td: TensorDictBase) -> TensorDictBase:
