@@ -224,10 +224,8 @@ class SHACLoss(LossModule):
         Writes the detached TD(lambda) targets into ``tensordict[value_target]``.
         """
         loss_actor, next_value = self._actor_loss_and_next_value(tensordict)
-        data = tensordict.detach()
-        target = self.value_targets(data, next_value=next_value)
-        tensordict.set(self.tensor_keys.value_target, target)
-        loss_value = self.loss_value(data)
+        target = self.value_targets(tensordict, next_value=next_value)  # also written into tensordict
+        loss_value = self.loss_value(tensordict.detach())
         td_out = TensorDict(
             {
                 "loss_actor": loss_actor,
