@@ -212,11 +212,6 @@ class SHACTrainer(TrainingLoop):
         # re-normalise the carried observation with this window's (frozen) statistics
         return self.obs_norm(self._carried.clone(False))
 
-    def _rollout(self, start: TensorDictBase) -> TensorDictBase:
-        """The window from ``start`` as a gradient-carrying ``[num_envs, horizon]`` rollout (what
-        the actor pass backpropagates through; for inspection and tests)."""
-        return self.window.rollout(start)[0]
-
     def _set_lr(self) -> float:
         cfg = self.config
         frac = self.epoch / cfg.epochs if cfg.lr_schedule == "linear" else 0.0
