@@ -82,6 +82,7 @@ class ActorWindow:
         self.capture_error: str | None = None  # the traceback of a capture that failed
         self._graph: torch.cuda.CUDAGraph | None = None
         self._static: dict | None = None
+        self._stream: torch.cuda.Stream | None = None  # the warm-up's and the capture's
 
     def reset(self) -> None:
         """Drop the captured graph (after the parameters or their ``.grad`` were replaced, e.g. by
@@ -170,7 +171,7 @@ class ActorWindow:
     def _side_stream(self) -> torch.cuda.Stream:
         """One stream for the warm-up and the capture: autograd nodes that outlive a pass (a
         parameter's gradient accumulator) then belong to the stream the graph is captured on."""
-        if getattr(self, "_stream", None) is None:
+        if self._stream is None:
             self._stream = torch.cuda.Stream(device=torch.device(self.env.device))
         return self._stream
 
