@@ -16,14 +16,15 @@ from torchrl_shac.trainers.actor_window import ActorWindow, _load_static, _stati
 from torchrl_shac.transforms import StandardObservationNorm
 
 
-def _parts(name: str, num_envs: int = 4, episode_length: int = 3):
-    base = make_env(name, num_envs=num_envs, seed=0, episode_length=episode_length)
+def _parts(name: str, num_envs: int = 4, episode_length: int = 3, *, device: str = "cpu", hidden=(16,)):
+    """A normalised env, SHAC actor and loss, as the trainer builds them (also used by test_gpu.py)."""
+    base = make_env(name, num_envs=num_envs, device=device, seed=0, episode_length=episode_length)
     obs_dim = base.observation_spec["observation"].shape[-1]
-    norm = StandardObservationNorm(torch.zeros(obs_dim), torch.ones(obs_dim), in_keys=["observation"],
-                                   out_keys=["observation_norm"])
+    norm = StandardObservationNorm(torch.zeros(obs_dim, device=device), torch.ones(obs_dim, device=device),
+                                   in_keys=["observation"], out_keys=["observation_norm"])
     env = TransformedEnv(base, norm)
-    actor = make_shac_actor(obs_dim, base.action_dim, (16,), obs_key="observation_norm")
-    loss = SHACLoss(actor, make_shac_critic(obs_dim, (16,), obs_key="observation_norm"))
+    actor = make_shac_actor(obs_dim, base.action_dim, hidden, obs_key="observation_norm").to(device)
+    loss = SHACLoss(actor, make_shac_critic(obs_dim, hidden, obs_key="observation_norm")).to(device)
     loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.99, lmbda=0.95)
     return env, actor, loss
 

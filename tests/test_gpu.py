@@ -51,23 +51,10 @@ def test_cuda_trainer_epoch(tmp_path):
 
 
 def _window_parts(name: str):
-    from torchrl.envs import TransformedEnv
-    from torchrl.objectives import ValueEstimators
-
-    from torchrl_shac.modules import make_shac_actor, make_shac_critic
-    from torchrl_shac.objectives import SHACLoss
-    from torchrl_shac.transforms import StandardObservationNorm
+    from test_actor_window import _parts
 
     # short episodes and early termination: worlds reset inside every window
-    base = make_env(name, num_envs=64, device="cuda:0", seed=0, episode_length=12)
-    obs_dim = base.observation_spec["observation"].shape[-1]
-    norm = StandardObservationNorm(torch.zeros(obs_dim, device="cuda:0"), torch.ones(obs_dim, device="cuda:0"),
-                                   in_keys=["observation"], out_keys=["observation_norm"])
-    env = TransformedEnv(base, norm)
-    actor = make_shac_actor(obs_dim, base.action_dim, (64, 64), obs_key="observation_norm").to("cuda:0")
-    loss = SHACLoss(actor, make_shac_critic(obs_dim, (64,), obs_key="observation_norm")).to("cuda:0")
-    loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.99, lmbda=0.95)
-    return env, actor, loss
+    return _parts(name, num_envs=64, episode_length=12, device="cuda:0", hidden=(64, 64))
 
 
 @pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant"] if n in list_envs()])
