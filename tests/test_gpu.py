@@ -109,3 +109,48 @@ def test_trainer_with_the_captured_window_matches_the_eager_trainer(tmp_path, op
         return torch.cat([p.detach().reshape(-1) for p in tr.actor.parameters()])
 
     torch.testing.assert_close(run(True), run(False), rtol=1e-4, atol=1e-5)
+
+
+def test_failed_capture_falls_back_to_the_eager_window():
+    """A capture that fails (here: a host read inside the window) warns, records why, and leaves the
+    random generators usable: the eager fallback then equals the eager window from the same state."""
+    from torchrl_shac.trainers.actor_window import ActorWindow
+    from torchrl_shac.trainers.checkpoint import rng_state, set_rng_state
+
+    env, actor, loss = _window_parts("cartpole_swingup")
+    gen = env.base_env._generator
+    dev = torch.device("cuda:0")
+    eager = ActorWindow(env, actor, loss, horizon=8)
+    graphed = ActorWindow(env, actor, loss, horizon=8, cuda_graph=True)
+    clean_pass = graphed._pass
+
+    def pass_with_a_host_read(start):
+        out = clean_pass(start)
+        if torch.cuda.is_current_stream_capturing():
+            out[1].item()  # not permitted while capturing: the capture fails
+        return out
+
+    graphed._pass = pass_with_a_host_read
+    start = env.reset()
+    for call in range(3):  # warm-up, failed capture (eager fallback), eager
+        state = rng_state(dev, gen)
+        for p in actor.parameters():
+            p.grad = None
+        ref, ref_loss, _ = eager(start)
+        ref_grads = [p.grad.clone() for p in actor.parameters()]
+        set_rng_state(state, dev, gen)
+        for p in actor.parameters():
+            p.grad = None
+        if call == 1:
+            with pytest.warns(RuntimeWarning, match="could not be captured"):
+                out, out_loss, last = graphed(start)
+        else:
+            out, out_loss, last = graphed(start)
+        torch.testing.assert_close(out["action"], ref["action"])
+        torch.testing.assert_close(out_loss, ref_loss)
+        for p, g in zip(actor.parameters(), ref_grads, strict=True):
+            torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
+        start = last
+    assert graphed._graph is None and not graphed.cuda_graph and graphed.capture_error
+    torch.randn(4, device=dev, generator=gen)  # both generators draw outside a capture again
+    torch.randn(4, device=dev)

@@ -364,6 +364,30 @@ class WarpEnv(EnvBase):
             return contextlib.nullcontext()
         return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.device)), sync_enter=False)
 
+    @contextlib.contextmanager
+    def graph_capture(self, stream: torch.cuda.Stream):
+        """Tell Warp that torch is capturing ``stream`` in a CUDA graph, for the duration of the
+        context (enter it inside ``torch.cuda.graph(g, stream=stream)``; no-op on the CPU).
+
+        Warp frees the buffers it allocates itself (e.g. the intermediate substep states of an env
+        written with ``wp.empty_like``) at once unless it knows of a capture; a free during a
+        capture it does not know of invalidates the capture (``cudaErrorStreamCaptureInvalidated``,
+        and Warp prints ``operation not permitted when stream is capturing``). Inside this context
+        Warp defers those frees and ties its allocations to the captured graph.
+        """
+        if self.device.type != "cuda":
+            yield
+            return
+        wstream = wp.stream_from_torch(stream)
+        wp.capture_begin(stream=wstream, external=True, capture_mode=wp.CaptureMode.GLOBAL)
+        try:
+            yield
+        except BaseException:
+            with contextlib.suppress(RuntimeError):  # the capture failed already: that is the error to see
+                wp.capture_end(stream=wstream)
+            raise
+        wp.capture_end(stream=wstream)
+
     @staticmethod
     def _finite_worlds(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
         """``True`` for the worlds whose entries in all ``tensors`` (each ``[num_envs, ...]``) are

@@ -145,7 +145,7 @@ class ActorWindow:
                     RuntimeWarning,
                     stacklevel=2,
                 )
-                torch.cuda.synchronize(self.env.device)
+                self._recover_from_failed_capture()
                 self.cuda_graph, self._graph, self._static = False, None, None
                 for p in self.params:
                     p.grad = None
@@ -183,11 +183,34 @@ class ActorWindow:
         graph.register_generator_state(self.base_env._generator)
         for p in self.params:
             p.grad = None  # allocated inside the graph's pool by the captured backward, then rewritten
-        with torch.cuda.graph(graph, stream=self._side_stream()):
+        side = self._side_stream()
+        with torch.cuda.graph(graph, stream=side), self.base_env.graph_capture(side):
             rollout, loss, last = self._pass(static_start)
         self._graph = graph
         self._static = {"start": static_start, "rollout": rollout, "loss": loss, "last": last,
                         "grads": [p.grad for p in self.params]}
+
+
+    def _recover_from_failed_capture(self) -> None:
+        """Leave the random generators usable after a capture that raised.
+
+        ``torch.cuda.graph`` puts every generator registered with the graph (torch's default CUDA
+        generator and the env's) into capture mode and takes them out only when the capture ends
+        cleanly; after a failed one, every later draw outside a capture raises "Offset increment
+        outside graph capture encountered unexpectedly". An empty capture registering the same
+        generators ends cleanly and takes them out of capture mode, their seeds and offsets
+        untouched, so the eager fallback draws from where the failed capture started.
+        """
+        device = torch.device(self.env.device)
+        torch.cuda.synchronize(device)
+        heal = torch.cuda.CUDAGraph()
+        heal.register_generator_state(self.base_env._generator)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "the CUDA graph is empty"
+            with torch.cuda.graph(heal, stream=self._side_stream()):
+                pass
+        del heal
+        torch.cuda.synchronize(device)
 
 
 def _static_copy(td: TensorDictBase) -> TensorDictBase:
