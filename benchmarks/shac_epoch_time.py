@@ -36,8 +36,11 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def time_epochs_interleaved(env: str, device: str, epochs: int, configs: dict[str, dict]) -> dict[str, list[float]]:
-    """Per-epoch times (s) of one trainer per ``configs`` entry, timed round-robin."""
+def time_epochs_interleaved(
+    env: str, device: str, epochs: int, configs: dict[str, dict]
+) -> tuple[dict[str, list[float]], dict[str, bool]]:
+    """Per-epoch times (s) of one trainer per ``configs`` entry, timed round-robin, and whether
+    each trainer's actor window ran replayed from a CUDA graph (a failed capture runs it eagerly)."""
     with tempfile.TemporaryDirectory() as tmp:
         trainers = {}
         for label, overrides in configs.items():
@@ -54,7 +57,8 @@ def time_epochs_interleaved(env: str, device: str, epochs: int, configs: dict[st
                 trainer.train_epoch()
                 _sync(device)
                 times[label].append(time.perf_counter() - t0)
-        return times
+        captured = {label: tr.window._graph is not None for label, tr in trainers.items()}
+        return times, captured
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -82,13 +86,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 configs[label + suffix] = {**kw, "cuda_graphs": graphs, "window_cuda_graph": window,
                                            **({"num_envs": args.num_envs} if args.num_envs else {})}
                 baseline[label + suffix] = "SHAC" + suffix
-        times = time_epochs_interleaved(env, args.device, args.epochs, configs)
+        times, captured = time_epochs_interleaved(env, args.device, args.epochs, configs)
         for label, ts in times.items():
             t = statistics.mean(ts)
             base = statistics.mean(times[baseline[label]])
             cfg = SHACConfig.for_env(env, **configs[label])
             row = {"env": env, "algorithm": label, "cuda_graphs": configs[label]["cuda_graphs"],
-                   "window_cuda_graph": configs[label]["window_cuda_graph"],
+                   "window_cuda_graph": configs[label]["window_cuda_graph"], "window_captured": captured[label],
                    "time_per_epoch_s": t, "std_s": statistics.pstdev(ts),
                    "ratio_to_shac": t / base, "env_steps_per_s": cfg.num_envs * cfg.horizon / t, "epoch_times_s": ts}
             rows.append(row)

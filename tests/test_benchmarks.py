@@ -35,6 +35,7 @@ def test_shac_epoch_time(tmp_path):
                                           "--out", str(tmp_path / "e.json")])
     assert [r["algorithm"] for r in rows] == ["SHAC", "SHAC-ASAM", "LookSAM-ASAM (k=5)"]
     assert rows[0]["ratio_to_shac"] == 1.0 and all(len(r["epoch_times_s"]) == 1 for r in rows)
+    assert not any(r["window_captured"] for r in rows)  # eager on the CPU
 
 
 def test_profile_epoch(tmp_path):

@@ -154,3 +154,13 @@ def test_failed_capture_falls_back_to_the_eager_window():
     assert graphed._graph is None and not graphed.cuda_graph and graphed.capture_error
     torch.randn(4, device=dev, generator=gen)  # both generators draw outside a capture again
     torch.randn(4, device=dev)
+
+
+def test_one_warp_wrapper_per_torch_stream():
+    """The env's Warp stream wrappers are cached: a wrapper dropped during a capture would make Warp
+    forget the capture (its garbage collection unregisters the stream)."""
+    from torchrl_shac.envs._bridge import warp_stream
+
+    side = torch.cuda.Stream()
+    assert warp_stream(side) is warp_stream(side)
+    assert warp_stream(torch.cuda.current_stream()) is warp_stream(torch.cuda.current_stream())

@@ -31,6 +31,25 @@ def _wp_device(device: torch.device) -> wp.context.Device:
     return dev
 
 
+_WP_STREAMS: dict[tuple[int | None, int], wp.Stream] = {}
+
+
+def warp_stream(stream: torch.cuda.Stream) -> wp.Stream:
+    """The Warp wrapper of a torch CUDA stream: one per stream for the life of the process.
+
+    ``wp.stream_from_torch`` registers the stream with Warp, and the wrapper's garbage collection
+    unregisters it, which drops what Warp keeps about the stream, its capture included: wrappers
+    made and dropped per step during a CUDA graph capture make Warp forget the capture (its end
+    then fails, and Warp keeps deferring frees). The cached wrapper also keeps the torch stream
+    alive, so its handle is never reused by another stream.
+    """
+    key = (stream.device.index, int(stream.cuda_stream))
+    ws = _WP_STREAMS.get(key)
+    if ws is None:
+        ws = _WP_STREAMS[key] = wp.stream_from_torch(stream)
+    return ws
+
+
 def warp_view(t: torch.Tensor, grad: torch.Tensor | None = None) -> wp.array:
     """Zero-copy Warp view of a contiguous float32 tensor (its shape kept), with ``grad`` (a
     tensor of the same shape) as its gradient buffer when given.

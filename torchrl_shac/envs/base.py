@@ -45,7 +45,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_shac.envs._bridge import WarpStepFunction, flat_float32, warp_view
+from torchrl_shac.envs._bridge import WarpStepFunction, flat_float32, warp_stream, warp_view
 
 __all__ = ["WarpEnv"]
 
@@ -362,7 +362,7 @@ class WarpEnv(EnvBase):
         """
         if self.device.type != "cuda":
             return contextlib.nullcontext()
-        return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.device)), sync_enter=False)
+        return wp.ScopedStream(warp_stream(torch.cuda.current_stream(self.device)), sync_enter=False)
 
     @contextlib.contextmanager
     def graph_capture(self, stream: torch.cuda.Stream):
@@ -378,7 +378,7 @@ class WarpEnv(EnvBase):
         if self.device.type != "cuda":
             yield
             return
-        wstream = wp.stream_from_torch(stream)
+        wstream = warp_stream(stream)
         wp.capture_begin(stream=wstream, external=True, capture_mode=wp.CaptureMode.GLOBAL)
         try:
             yield
