@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The GPU measurements the open issues owe, in calls that each fit one `device` run (<= 10 min).
 #
-# Stage the wheels first (see ../shared/tools/stage-device-wheels.sh: three calls carrying
-# .device-wheels/p1..p3), then on the warm machine:
+# Stage the wheels first (../shared/tools/stage-device-wheels.sh; the four-call recipe that fits
+# beside this ~15 MiB working tree is in docs/benchmarks.md, *Owed measurements*), then on the warm machine:
 #   bash benchmarks/gpu_suite.sh fused        # issue 3: fused solver (cold start, throughput, kernel times), GPU tests
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
