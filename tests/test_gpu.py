@@ -57,13 +57,28 @@ def _window_parts(name: str):
     return _parts(name, num_envs=64, episode_length=12, device="cuda:0", hidden=(64, 64))
 
 
+def _eager_then_rewind(eager, start, actor, dev, gen):
+    """The eager window from ``start``, its gradients, and the random state and ``.grad`` put back
+    as they were, so that the window under test starts from the same point."""
+    from torchrl_shac.trainers.checkpoint import rng_state, set_rng_state
+
+    state = rng_state(dev, gen)
+    for p in actor.parameters():
+        p.grad = None
+    ref, ref_loss, ref_last = eager(start)
+    ref_grads = [p.grad.clone() for p in actor.parameters()]
+    set_rng_state(state, dev, gen)
+    for p in actor.parameters():
+        p.grad = None
+    return ref, ref_loss, ref_last, ref_grads
+
+
 @pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant"] if n in list_envs()])
 def test_captured_window_replays_the_eager_window(name):
     """The window replayed from a CUDA graph (resets inside it, exploration noise, backward) equals the
     eager window from the same start and random state, and restoring the random state replays the
     same noise (what SHAC-ASAM's second pass needs)."""
     from torchrl_shac.trainers.actor_window import ActorWindow
-    from torchrl_shac.trainers.checkpoint import rng_state, set_rng_state
 
     env, actor, loss = _window_parts(name)
     gen = env.base_env._generator
@@ -72,14 +87,7 @@ def test_captured_window_replays_the_eager_window(name):
     graphed = ActorWindow(env, actor, loss, horizon=16, cuda_graph=True)
     start = env.reset()
     for _ in range(3):  # warm-up, capture, replay
-        state = rng_state(dev, gen)
-        for p in actor.parameters():
-            p.grad = None
-        ref, ref_loss, ref_last = eager(start)
-        ref_grads = [p.grad.clone() for p in actor.parameters()]
-        set_rng_state(state, dev, gen)
-        for p in actor.parameters():
-            p.grad = None
+        ref, ref_loss, ref_last, ref_grads = _eager_then_rewind(eager, start, actor, dev, gen)
         out, out_loss, out_last = graphed(start)
         torch.cuda.synchronize()
         assert graphed.capture_error is None, graphed.capture_error
@@ -115,7 +123,6 @@ def test_failed_capture_falls_back_to_the_eager_window():
     """A capture that fails (here: a host read inside the window) warns, records why, and leaves the
     random generators usable: the eager fallback then equals the eager window from the same state."""
     from torchrl_shac.trainers.actor_window import ActorWindow
-    from torchrl_shac.trainers.checkpoint import rng_state, set_rng_state
 
     env, actor, loss = _window_parts("cartpole_swingup")
     gen = env.base_env._generator
@@ -133,14 +140,7 @@ def test_failed_capture_falls_back_to_the_eager_window():
     graphed._pass = pass_with_a_host_read
     start = env.reset()
     for call in range(3):  # warm-up, failed capture (eager fallback), eager
-        state = rng_state(dev, gen)
-        for p in actor.parameters():
-            p.grad = None
-        ref, ref_loss, _ = eager(start)
-        ref_grads = [p.grad.clone() for p in actor.parameters()]
-        set_rng_state(state, dev, gen)
-        for p in actor.parameters():
-            p.grad = None
+        ref, ref_loss, _, ref_grads = _eager_then_rewind(eager, start, actor, dev, gen)
         if call == 1:
             with pytest.warns(RuntimeWarning, match="could not be captured"):
                 out, out_loss, last = graphed(start)
