@@ -114,10 +114,11 @@ class SHACConfig(RunConfig):
     """On a CUDA device, capture the actor's window (every step forward, the actor loss and its
     backward) in a CUDA graph on the second epoch and replay it afterwards, SHAC-ASAM's second pass
     included (:class:`~torchrl_shac.trainers.actor_window.ActorWindow`). Ant at 64 worlds on an H200:
-    20,794 env-steps/s replayed against 9,248 eagerly (``benchmarks/graph_capture.py``). A window
-    that cannot be captured (an env or transform that synchronises) warns and runs eagerly. Off by
-    default until the replayed training run is checked against the eager one on a GPU; ignored on
-    the CPU. ``--window-cuda-graph true`` to use it."""
+    a SHAC epoch in 0.131 s against 0.301 s eagerly, SHAC-ASAM 0.240 s against 0.664 s
+    (``benchmarks/shac_epoch_time.py``, 2026-12-13). A window that cannot be captured (an env or
+    transform that synchronises) warns and runs eagerly. Off by default until the replayed training
+    run is checked against the eager one on a GPU (``pytest -m gpu tests/test_gpu.py -k window``);
+    ignored on the CPU. ``--window-cuda-graph true`` to use it."""
     target_critic_alpha: float = 0.2
     """Polyak factor: target <- alpha * target + (1 - alpha) * critic, once per epoch."""
     grad_norm: float | None = 1.0
