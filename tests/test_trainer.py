@@ -68,6 +68,32 @@ def test_resume_equals_uninterrupted_run(tmp_path, optimizer):
         assert torch.equal(a, b), n
 
 
+def test_resume_of_a_checkpoint_from_another_device_type(tmp_path):
+    """A GPU run's checkpoint resumes on the CPU: the env generator's CUDA state (a seed and an
+    offset) cannot be loaded into a CPU generator, so it is re-seeded from it, with a warning, and
+    the resumed run is reproducible."""
+    short = {"env_kwargs": {"episode_length": 16}}  # the evaluations are most of the time
+    SHACTrainer(_cfg(tmp_path / "gpu_run", epochs=2, checkpoint_interval=2, **short)).train()
+    ckpt = tmp_path / "gpu_run" / "run" / "checkpoints" / "last.pt"
+    state = torch.load(ckpt, weights_only=False)
+    # what a CUDA generator's get_state() returns: 16 bytes (seed, offset), and the device's own state
+    rng = state["ranks"][0]["rng"]
+    rng["env"] = torch.arange(16, dtype=torch.uint8)
+    rng["cuda"] = torch.arange(16, dtype=torch.uint8)
+    torch.save(state, ckpt)
+    vectors = []
+    for copy in ("a", "b"):
+        out = tmp_path / copy
+        (out / "run" / "checkpoints").mkdir(parents=True)
+        (out / "run" / "checkpoints" / "last.pt").write_bytes(ckpt.read_bytes())
+        with pytest.warns(RuntimeWarning, match="another device type.*env's cpu generator"):
+            resumed = SHACTrainer(_cfg(out, epochs=3, **short))
+            resumed.train()
+        assert resumed.epoch == 3
+        vectors.append(_actor_vector(resumed))
+    assert torch.equal(vectors[0], vectors[1])
+
+
 def test_asam_resimulates_the_same_window(tmp_path):
     trainer = SHACTrainer(_cfg(tmp_path, optimizer="asam", rho=0.5))
     calls = []

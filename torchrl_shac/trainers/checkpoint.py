@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -54,9 +56,38 @@ def set_rng_state(
 
     The states are CPU byte tensors; a checkpoint loaded with ``map_location="cuda"`` moves them
     to the GPU, so they are brought back to the CPU here (the generators accept nothing else).
+
+    A state saved on another device type (a GPU run resumed on a CPU, or the reverse) cannot carry
+    over: a CUDA generator's state is a seed and an offset, a CPU generator's a Mersenne-Twister
+    state. Such a generator is seeded from a hash of the saved state instead (so a resume is still
+    reproducible, though not bitwise the run it continues), with a warning naming it.
     """
     torch.set_rng_state(state["torch"].cpu())
+    reseeded = []
     if generator is not None and "env" in state:
-        generator.set_state(state["env"].cpu())
-    if "cuda" in state:
-        torch.cuda.set_rng_state(state["cuda"].cpu(), device)
+        env_state = state["env"].cpu()
+        try:
+            generator.set_state(env_state)
+        except RuntimeError:  # a state of the other device type (its size differs)
+            generator.manual_seed(_seed_from(env_state))
+            reseeded.append(f"the env's {generator.device.type} generator")
+    if device.type == "cuda":
+        if "cuda" in state:
+            torch.cuda.set_rng_state(state["cuda"].cpu(), device)
+        else:
+            torch.cuda.manual_seed(_seed_from(state["torch"].cpu()))
+            reseeded.append("torch's CUDA generator")
+    if reseeded:
+        warnings.warn(
+            f"the checkpoint's random state was saved on another device type; {' and '.join(reseeded)} "
+            "could not be restored and was seeded from it instead: the resumed run is reproducible, but "
+            "its random stream differs from the run's on the original device.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+
+
+def _seed_from(state: torch.Tensor) -> int:
+    """A 63-bit seed from the bytes of a saved generator state."""
+    digest = hashlib.sha256(state.contiguous().view(torch.uint8).numpy().tobytes()).digest()
+    return int.from_bytes(digest[:8], "little") >> 1
