@@ -52,7 +52,7 @@ case "$what" in
       --block-dims 16 32 64 256 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks.json" \
       2>&1 | grep -v -i warn | tail -36 ;;
   window)  # issue 3: ActorWindow(cuda_graph=True): replayed = eager (tests), then the epoch time with it (~3 min)
-    timeout 200 python -m pytest -q -m gpu tests/test_gpu.py -k window -p no:cacheprovider 2>&1 | tail -15 \
+    timeout 200 python -m pytest -q -m gpu tests/test_gpu.py -k "window or stream" -p no:cacheprovider -rf 2>&1 | tail -15 \
       | tee "$OUT/pytest_window.txt"
     timeout 200 python benchmarks/shac_epoch_time.py --envs ant --device cuda:0 --epochs 10 --cuda-graphs on \
       --window-graph both --out "$OUT/epoch_time_window.json" 2>&1 | grep -v -i warn | tail -9 ;;
