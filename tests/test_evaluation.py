@@ -191,3 +191,18 @@ def test_reproduce_paper_mps_without_the_service_says_so(monkeypatch):
 
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
+
+
+def test_plot_noise_curves_script(tmp_path):
+    """docs/data/plot_noise_curves.py draws the stored studies' noise curves under chosen labels."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("plot_noise_curves", root / "docs/data/plot_noise_curves.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    s9 = root / "docs/data/h200_2026-12-13_s9/study_rho"
+    out = script.main(["--results", str(root / "docs/data/h200_2026-12-12_s7/study_ant/results.json"), "SHAC=SHAC",
+                       "--results", str(s9 / "b/results.json"), "--out", str(tmp_path / "n.png")])
+    assert Path(out).is_file()
