@@ -1,4 +1,4 @@
-"""Reward vs action noise of policies from several robustness studies, in one figure.
+"""Reward vs action noise (or vs friction) of policies from several robustness studies, in one figure.
 
     python docs/data/plot_noise_curves.py \
         --results runs/study_ant_s7/results.json "SHAC=SHAC" "SHAC-ASAM=SHAC-ASAM rho 0.75" \
@@ -8,7 +8,8 @@
 
 Each ``--results`` is a ``results.json`` of ``python -m torchrl_shac.evaluation``, optionally followed
 by ``NAME=LABEL`` pairs: then only those algorithms of that file are drawn, under those labels
-(without pairs, every algorithm under its own name). All files must share their noise levels.
+(without pairs, every algorithm under its own name). ``--sweep friction`` draws the friction sweep
+instead. All files must share the swept values.
 """
 
 from __future__ import annotations
@@ -25,22 +26,25 @@ def main(argv: list[str] | None = None) -> str:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", nargs="+", action="append", required=True, metavar="FILE [NAME=LABEL ...]")
     p.add_argument("--order", nargs="+", default=None, help="labels in drawing order (default: as read)")
+    p.add_argument("--sweep", choices=("noise", "friction"), default="noise")
     p.add_argument("--title", default="")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
-    curves, levels = {}, None
+    xs_key, xlabel = {"noise": ("noise_levels", "action noise strength λ"),
+                      "friction": ("friction", "Coulomb friction μ")}[args.sweep]
+    curves, xs = {}, None
     for path, *pairs in args.results:
         d = json.load(open(path))
-        if levels is not None and d["noise_levels"] != levels:
-            raise SystemExit(f"{path}'s noise levels differ from the first file's; sweep them alike.")
-        levels = d["noise_levels"]
+        if xs is not None and d[xs_key] != xs:
+            raise SystemExit(f"{path}'s {xs_key} differ from the first file's; sweep them alike.")
+        xs = d[xs_key]
         labels = dict(pair.split("=", 1) for pair in pairs) or {a: a for a in d["algorithms"]}
         for name, label in labels.items():
-            noise = d["algorithms"][name]["noise"]
-            curves[label] = {"mean": torch.tensor(noise["mean"]), "std": torch.tensor(noise["std"])}
+            c = d["algorithms"][name][args.sweep]
+            curves[label] = {"mean": torch.tensor(c["mean"]), "std": torch.tensor(c["std"])}
     if args.order:
         curves = {k: curves[k] for k in args.order}
-    out = plot_curves(curves, levels, xlabel="action noise strength λ", title=args.title, path=args.out)
+    out = plot_curves(curves, xs, xlabel=xlabel, title=args.title, path=args.out)
     print(f"wrote {out}")
     return str(out)
 
