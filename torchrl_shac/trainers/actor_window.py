@@ -190,7 +190,6 @@ class ActorWindow:
         self._static = {"start": static_start, "rollout": rollout, "loss": loss, "last": last,
                         "grads": [p.grad for p in self.params]}
 
-
     def _recover_from_failed_capture(self) -> None:
         """Leave the random generators usable after a capture that raised.
 
