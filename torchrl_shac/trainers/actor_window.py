@@ -13,8 +13,11 @@ afterwards: the start state goes into static buffers, the parameters are updated
 optimiser, and the random draws (exploration noise, initial states of reset worlds) come from the
 graph-safe state of torch's CUDA generator and of the env's own generator, so that restoring both
 (:func:`~torchrl_shac.trainers.checkpoint.set_rng_state`) replays the same noise, which is what
-SHAC-ASAM's second pass at the perturbed weights needs. On Ant at 64 worlds on an H200 the replayed
-pass ran 20,794 env-steps/s against 9,248 eagerly (``benchmarks/graph_capture.py``, session 8).
+SHAC-ASAM's second pass at the perturbed weights needs. Warp is told of the capture
+(:meth:`~torchrl_shac.envs.WarpEnv.graph_capture`), so that the buffers an env allocates itself in a
+step are freed inside the graph instead of invalidating it. On Ant at 64 worlds on an H200 the
+replayed window ran 19,570 env-steps/s against 7,804 eagerly (``benchmarks/graph_capture.py``,
+session 9) and a SHAC epoch took 0.131 s against 0.301 s.
 """
 
 from __future__ import annotations
