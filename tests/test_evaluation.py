@@ -206,5 +206,6 @@ def test_plot_noise_curves_script(tmp_path):
     out = script.main(["--results", str(root / "docs/data/h200_2026-12-12_s7/study_ant/results.json"), "SHAC=SHAC",
                        "--results", str(s9 / "b/results.json"), "--out", str(tmp_path / "n.png")])
     assert Path(out).is_file()
-    out = script.main(["--sweep", "friction", "--results", str(s9 / "b/results.json"), "--out", str(tmp_path / "f.png")])
+    out = script.main(["--sweep", "friction", "--results", str(s9 / "b/results.json"),
+                       "--out", str(tmp_path / "f.png")])
     assert Path(out).is_file()
