@@ -162,7 +162,7 @@ class SHACTrainer(TrainingLoop):
             average_gradients=None if graph else self.dist.average_gradients,
         )
         self.window = ActorWindow(self.env, self.actor, self.loss, horizon=cfg.horizon,
-                                  cuda_graph=cfg.window_cuda_graph and self.device.type == "cuda")
+                                  cuda_graph=cfg.window_cuda_graph)  # the window ignores it on the CPU
         name = f"{cfg.env}_{cfg.optimizer}_s{cfg.seed}"
         self.logger = make_logger(cfg.logger, name, self.out_dir, wandb_project=cfg.wandb_project) \
             if self.dist.is_main else None
