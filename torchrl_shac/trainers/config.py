@@ -110,15 +110,16 @@ class SHACConfig(RunConfig):
     tests, H100, 2026-12-12) and resumes across modes; on an H200 it cut a SHAC epoch on Ant from
     0.469 s to 0.285 s and a SHAC-ASAM epoch from 0.708 s to 0.501 s (docs/benchmarks.md).
     ``--cuda-graphs false`` for the eager fit."""
-    window_cuda_graph: bool = False
-    """On a CUDA device, capture the actor's window (every step forward, the actor loss and its
-    backward) in a CUDA graph on the second epoch and replay it afterwards, SHAC-ASAM's second pass
-    included (:class:`~torchrl_shac.trainers.actor_window.ActorWindow`). Ant at 64 worlds on an H200:
-    a SHAC epoch in 0.131 s against 0.301 s eagerly, SHAC-ASAM 0.240 s against 0.664 s
-    (``benchmarks/shac_epoch_time.py``, 2026-12-13). A window that cannot be captured (an env or
-    transform that synchronises) warns and runs eagerly. Off by default until the replayed training
-    run is checked against the eager one on a GPU (``pytest -m gpu tests/test_gpu.py -k window``);
-    ignored on the CPU. ``--window-cuda-graph true`` to use it."""
+    window_cuda_graph: bool = True
+    """On a CUDA device in a single process, capture the actor's window (every step forward, the
+    actor loss and its backward) in a CUDA graph on the second epoch and replay it afterwards,
+    SHAC-ASAM's second pass included (:class:`~torchrl_shac.trainers.actor_window.ActorWindow`).
+    The replayed window equals the eager one and a replayed training run the eager run (GPU tests,
+    H100, 2026-12-13). Ant at 64 worlds on an H100: a SHAC epoch in 0.126 s against 0.211 s eagerly,
+    SHAC-ASAM 0.233 s against 0.429 s (``benchmarks/shac_epoch_time.py``, docs/benchmarks.md); the
+    Humanoid, whose step is kernel-bound, gains ~1 %. A window that cannot be captured (an env or
+    transform that synchronises with the host) warns and runs eagerly. Ignored on the CPU and under
+    torchrun (eager there). ``--window-cuda-graph false`` for the eager window."""
     target_critic_alpha: float = 0.2
     """Polyak factor: target <- alpha * target + (1 - alpha) * critic, once per epoch."""
     grad_norm: float | None = 1.0

@@ -161,8 +161,8 @@ class SHACTrainer(TrainingLoop):
             minibatches=cfg.critic_minibatches, max_grad_norm=cfg.grad_norm, cuda_graph=graph,
             average_gradients=None if graph else self.dist.average_gradients,
         )
-        self.window = ActorWindow(self.env, self.actor, self.loss, horizon=cfg.horizon,
-                                  cuda_graph=cfg.window_cuda_graph)  # the window ignores it on the CPU
+        self.window = ActorWindow(self.env, self.actor, self.loss, horizon=cfg.horizon,  # eager on the CPU
+                                  cuda_graph=cfg.window_cuda_graph and self.dist.world_size == 1)
         name = f"{cfg.env}_{cfg.optimizer}_s{cfg.seed}"
         self.logger = make_logger(cfg.logger, name, self.out_dir, wandb_project=cfg.wandb_project) \
             if self.dist.is_main else None
