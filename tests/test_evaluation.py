@@ -87,7 +87,7 @@ def test_sharpness_is_zero_at_rho_zero_and_adversarial_beats_random(trained):
                            ascent_steps=2)
     assert out["adversarial_increase"] > out["random_mean_increase"]
     assert out["adversarial_increase"] > 0
-    for p, q in zip(policy.actor.parameters(), before):
+    for p, q in zip(policy.actor.parameters(), before, strict=True):
         assert torch.equal(p, q), "the policy's weights are restored"
 
 
@@ -209,3 +209,11 @@ def test_plot_noise_curves_script(tmp_path):
     out = script.main(["--sweep", "friction", "--results", str(s9 / "b/results.json"),
                        "--out", str(tmp_path / "f.png")])
     assert Path(out).is_file()
+    s10 = root / "docs/data/h100_2026-12-13_s10"  # a study's CSVs in place of its results.json
+    out = script.main(["--sweep", "friction", "--results", str(s10 / "study_humanoid_ppo/humanoid_friction.csv"),
+                       "--results", str(s10 / "study_humanoid_shac/humanoid_friction.csv"), "SHAC=SHAC (GPU)",
+                       "--out", str(tmp_path / "c.png")])
+    assert Path(out).is_file()
+    with pytest.raises(SystemExit, match="contact_mu"):
+        script.main(["--sweep", "friction", "--results", str(s10 / "study_humanoid_ppo/humanoid_action_noise.csv"),
+                     "--out", str(tmp_path / "x.png")])
