@@ -179,6 +179,15 @@ def test_config_cli_and_validation(tmp_path):
         SHACConfig(num_envs=0)
 
 
+def test_config_cli_help_prints_every_field(capsys):
+    """``--help`` renders every field's docstring, '%' signs included (argparse formats help strings)."""
+    with pytest.raises(SystemExit) as exit_info:
+        config_from_args(["--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert "--window-cuda-graph" in out and "~1 %" in out
+
+
 def test_main_job_learns_cartpole(tmp_path):
     """The main job, ``examples/train_shac_asam.py``, learns Cartpole on the CPU (test-sized budget)."""
     out = tmp_path / "ex"

@@ -269,7 +269,7 @@ def config_from_args(
             dest=f.name,
             default=default,
             type=lambda s, d=default: _parse_value(s, d),
-            help=f"{docs.get(f.name, '')} (default: {default})",
+            help=f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%"),  # argparse formats help
         )
     ns = parser.parse_args(argv)
     values = vars(ns)
