@@ -189,9 +189,6 @@ def test_reproduce_paper_mps_without_the_service_says_so(monkeypatch):
         pass
 
 
-if __name__ == "__main__":
-    pytest.main([__file__, "-q"])
-
 
 def test_plot_noise_curves_script(tmp_path):
     """docs/data/plot_noise_curves.py draws the stored studies' noise curves under chosen labels."""
@@ -217,3 +214,7 @@ def test_plot_noise_curves_script(tmp_path):
     with pytest.raises(SystemExit, match="contact_mu"):
         script.main(["--sweep", "friction", "--results", str(s10 / "study_humanoid_ppo/humanoid_action_noise.csv"),
                      "--out", str(tmp_path / "x.png")])
+
+
+if __name__ == "__main__":
+    pytest.main([__file__, "-q"])
