@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 
 import newton
+import numpy as np
 import pytest
 import torch
 import warp as wp
@@ -20,7 +21,7 @@ from torchrl.envs.utils import step_mdp
 
 from torchrl_shac.envs import make_env
 from torchrl_shac.envs.articulation import ArticulatedSim
-from torchrl_shac.envs.fused import FusedArticulatedSim, _cache_dir, generate_kernel_source
+from torchrl_shac.envs.fused import FusedArticulatedSim, _cache_dir, _mat33, _vec3, generate_kernel_source
 
 
 def _run(sim, actions, q, qd, params):
@@ -166,3 +167,20 @@ def test_generated_source_is_deterministic_and_cached(tmp_path, monkeypatch):
     assert env.sim.source == src
     monkeypatch.setenv("TORCHRL_SHAC_CACHE", str(tmp_path))
     assert _cache_dir() == str(tmp_path / "kernels") and (tmp_path / "kernels").is_dir()
+
+
+def test_generated_constants_do_not_carry_float64_rounding_noise():
+    # The Humanoid torso's rotated inertia has off-diagonal terms of ~1e-19 whose sign differed
+    # between this CPU and an H100 host (session 11): the source, its hash and so the precompiled
+    # cubin's name differed. Noise below float32's resolution of the largest entry is dropped.
+    inertia = np.diag([0.173, 0.154, 0.0412])
+    a, b = inertia.copy(), inertia.copy()
+    a[0, 1] = a[1, 0] = -7.3e-20
+    b[0, 1] = b[1, 0] = 9.5e-20
+    assert _mat33(a) == _mat33(b) == _mat33(inertia)
+    assert _vec3([0.3, 1e-18, -0.1]) == _vec3([0.3, 0.0, -0.1])
+    # real small entries, and small matrices, are kept
+    c = inertia.copy()
+    c[0, 2] = c[2, 0] = -0.0035
+    assert _mat33(c) != _mat33(inertia)
+    assert _mat33(inertia * 1e-6) != _mat33(np.zeros((3, 3)))

@@ -68,7 +68,7 @@ from torchrl_shac.envs.articulation import ArticulationSolver, contact_points_fr
 
 __all__ = ["FusedArticulatedSim", "generate_kernel_source"]
 
-GENERATOR_VERSION = 4
+GENERATOR_VERSION = 5
 
 
 # ---------------------------------------------------------------------------------------------
@@ -256,11 +256,28 @@ def _f(x: float) -> str:
     return repr(float(np.float32(x)))
 
 
+def _snap(a) -> np.ndarray:
+    """``a`` with the entries below float32's resolution of its largest entry set to zero.
+
+    Such entries are rounding noise of the model's float64 arithmetic (a body inertia rotated into
+    its frame has off-diagonal terms of ~1e-19 whose value, even whose sign, differs between CPUs),
+    and float32 arithmetic cannot tell them from zero. Without this the generated source, and so
+    the kernel's cache hash, would differ between machines: a cubin compiled ahead of time on one
+    (``benchmarks/precompile_cuda.py``) would not be found on the other.
+    """
+    a = np.array(a, dtype=np.float64)
+    scale = float(np.abs(a).max(initial=0.0))
+    a[np.abs(a) <= np.finfo(np.float32).eps * scale] = 0.0
+    return a
+
+
 def _vec3(v) -> str:
+    v = _snap(np.asarray(v, dtype=np.float64)[:3])
     return f"wp.vec3({_f(v[0])}, {_f(v[1])}, {_f(v[2])})"
 
 
 def _quat(q) -> str:
+    q = _snap(np.asarray(q, dtype=np.float64)[:4])
     return f"wp.quat({_f(q[0])}, {_f(q[1])}, {_f(q[2])}, {_f(q[3])})"
 
 
@@ -270,7 +287,7 @@ def _transform(t) -> str:
 
 
 def _mat33(m) -> str:
-    m = np.asarray(m, dtype=np.float64).reshape(3, 3)
+    m = _snap(np.asarray(m, dtype=np.float64).reshape(3, 3))
     return "wp.mat33(" + ", ".join(_f(x) for x in m.reshape(-1)) + ")"
 
 
