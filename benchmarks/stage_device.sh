@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Prepare everything the GPU machine needs, in folders that consecutive `device` calls can each carry
+# beside this working tree (a call carries 64 MiB in all, the tracked tree included). Run from the
+# repository root with the venv active:
+#
+#   bash benchmarks/stage_device.sh        # ~6 min on the 2-core CPU machine (wheels 1 min, cubins 4.5 min)
+#
+# It writes (git-ignored, so they do NOT survive into a later session's fresh checkout):
+#   .device-wheels/p1..pN  the warp-lang wheel in N parts sized to fit beside the tree (checked by its
+#                          sha256 on the device); the small wheels, newton and install.sh in pN;
+#   .warp-cache            the fused Ant and Humanoid kernels compiled for sm_90 (no NVRTC on the device).
+# Then N calls back to back (the machine is released after 30 s idle; if a call says the machine was
+# taken back, start again from call 1). It prints them; the first is
+#   carry [".device-wheels/p1", ".warp-cache"]:  mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/
+# the middle ones `cp .device-wheels/pK/* /tmp/dw/`, the last `cp .device-wheels/pN/* /tmp/dw/ && bash
+# /tmp/dw/install.sh && <work>`, with, in every call that runs code:
+#   export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=$PWD/.warp-cache PYTHONUNBUFFERED=1
+# Anything a later session needs (checkpoints to resume, policies to evaluate) must come back through
+# $OUT and be committed: see docs/benchmarks.md, *Owed measurements*.
+set -euo pipefail
+cd "$(git rev-parse --show-toplevel)"
+MiB=1048576
+tree=$(git ls-files -z | du -cb --files0-from=- | tail -1 | cut -f1)
+part_mib=${PART_MIB:-$(( (62 * MiB - tree - 7 * MiB) / MiB ))}  # room for .warp-cache (~6 MiB) in call 1
+[ "$part_mib" -ge 8 ] || { echo "the tracked tree ($((tree / MiB)) MiB) leaves no room for the wheels" >&2; exit 1; }
+bash ../shared/tools/stage-device-wheels.sh
+cd .device-wheels
+whl=$(basename "$(ls p1/warp_lang-*.whl.part.00)" .part.00)
+cat p1/"$whl".part.* p2/"$whl".part.* p3/"$whl".part.* > "$whl"
+grep -q "$(sha256sum "$whl" | cut -d' ' -f1)" p3/install.sh  # the wheel that install.sh checks
+mkdir -p small && mv p2/*.whl p3/newton-*.whl p3/install.sh small/
+rm -rf p1 p2 p3
+split -b "${part_mib}M" -d "$whl" "$whl.part." && rm "$whl"
+n=0; for part in "$whl".part.*; do n=$((n + 1)); mkdir -p "p$n"; mv "$part" "p$n/"; done
+mv small/* "p$n/" && rmdir small
+cd ..
+python benchmarks/precompile_cuda.py --envs ant humanoid --arch 90 --cache .warp-cache
+echo "tree $((tree / MiB)) MiB; parts of $part_mib MiB:"; du -sh .device-wheels/p* .warp-cache
+echo "calls: 1 carry [.device-wheels/p1, .warp-cache]; 2..$n carry [.device-wheels/pK]; call $n ends with: bash /tmp/dw/install.sh"
