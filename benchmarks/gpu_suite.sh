@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The GPU measurements the open issues owe, in calls that each fit one `device` run (<= 10 min).
 #
-# Stage the wheels first (../shared/tools/stage-device-wheels.sh; the four-call recipe that fits
-# beside this ~15 MiB working tree is in docs/benchmarks.md, *Owed measurements*), then on the warm machine:
+# Stage the wheels and the precompiled kernels first (`bash benchmarks/stage_device.sh` here prints the
+# calls that carry them; docs/benchmarks.md, *Owed measurements*), then on the warm machine:
 #   bash benchmarks/gpu_suite.sh fused        # issue 3: fused solver (cold start, throughput, kernel times), GPU tests
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
@@ -17,6 +17,10 @@
 #                                             ALGOS="shac asam looksam ppo" adds LookSAM-ASAM; SEEDS="0 1 2";
 #                                             MPS=1 shares the GPU's SMs between the runs; SHAC_ARGS="..."
 #                                             adds options to the SHAC / SHAC-ASAM runs)
+#                                             BG=1 starts the runs detached (`setsid -f`) and returns at once; then
+#   bash benchmarks/gpu_suite.sh poll 300                # waits <= 300 s while they run, prints their progress and packs
+#                                             runs/ (checkpoints included) into $OUT/ENV_runs.tar.gz: a machine taken
+#                                             back loses only what came after the last poll
 #   bash benchmarks/gpu_suite.sh study ant [ROLLOUTS]    # issue 6: sweeps + sharpness + report on the trained policies
 #   bash benchmarks/gpu_suite.sh study_rho ant [ROLLOUTS] # issue 6: noise sweep + sharpness of the rho sweep (ALGOS="asam0.25 ..." train)
 # Optional, to skip NVRTC on the device: `python benchmarks/precompile_cuda.py --envs ant humanoid hopper
@@ -103,15 +107,33 @@ case "$what" in
             looksam) cmd="examples/train_shac_asam.py $common $shac_args --rho 0.75 --optimizer looksam" ;;
             ppo) cmd="examples/train_ppo.py $common --eval-interval 10" ;;
           esac
-          $lim python $cmd --seed $s --out runs/${env}_${a}_s$s > runs/${env}_${a}_s$s.log 2>&1 &
+          if [ "${BG:-0}" = 1 ]; then  # detached from this call's shell: the call returns, the run goes on
+            setsid -f $lim python $cmd --seed $s --out runs/${env}_${a}_s$s > runs/${env}_${a}_s$s.log 2>&1 < /dev/null
+          else
+            $lim python $cmd --seed $s --out runs/${env}_${a}_s$s > runs/${env}_${a}_s$s.log 2>&1 &
+          fi
         done
       done
     done
+    [ "${BG:-0}" = 1 ] && { echo "started in the background; follow with: gpu_suite.sh poll SECONDS"; exit 0; }
     wait
     [ "${MPS:-0}" = 1 ] && echo quit | nvidia-cuda-mps-control 2>/dev/null
     for env in ${envs//,/ }; do
       tar czf "$OUT/${env}_runs.tar.gz" runs/${env}_*  # checkpoints included: a later session can resume
     done ;;
+  poll)  # after `BG=1 ... train`: wait up to ${2:-300} s while trainers run, show progress, pack runs/ into $OUT
+    t0=$(date +%s)
+    while [ $(( $(date +%s) - t0 )) -lt "${2:-300}" ] && pgrep -f "[p]ython examples/train_" > /dev/null; do sleep 10; done
+    echo "trainers still running: $(pgrep -f '[p]ython examples/train_' | wc -l)"
+    for d in runs/*/; do
+      n=$(basename "$d"); e=$(ls "$d"logs/*/scalars/epoch_time_s.csv 2>/dev/null | head -1)
+      r=$(ls "$d"logs/*/scalars/eval_reward.csv 2>/dev/null | head -1)
+      echo "$n: epochs $( [ -n "$e" ] && grep -c . "$e" || echo 0), last eval $( [ -n "$r" ] && tail -1 "$r" | cut -d, -f2 || echo -)$( [ -f "$d"summary.json ] && echo ', finished or stopped (summary.json)')"
+    done
+    for env in $(ls -d runs/*_s[0-9]* 2>/dev/null | sed 's#runs/##; s#_.*##' | sort -u); do  # checkpoints included
+      tar czf "$OUT/${env}_runs.tar.gz" --exclude='*.tmp' runs/${env}_*
+    done
+    ls -la "$OUT" ;;
   study_rho)  # issue 6: reward vs action noise (and the sharpness) of the rho sweep, runs/ENV_asamR_s*
     env=${2:-ant}; rollouts=${3:-100}
     for d in $(ls -d runs/${env}_asam[0-9]*_s0 2>/dev/null); do
