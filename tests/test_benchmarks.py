@@ -97,7 +97,7 @@ def test_graph_capture_shac_window_runs_eagerly():
 
 def test_gpu_suite_calls_existing_scripts_with_existing_flags():
     """Every ``python benchmarks/X.py`` / ``examples/X.py`` line of gpu_suite.sh names a script that exists
-    and flags its ``--help`` lists, and the script parses (``bash -n``)."""
+    and flags its ``--help`` lists, and the script (and stage_device.sh) parses (``bash -n``)."""
     import re
     import subprocess
     import sys
@@ -105,6 +105,7 @@ def test_gpu_suite_calls_existing_scripts_with_existing_flags():
     root = BENCH.parent
     suite = (BENCH / "gpu_suite.sh").read_text()
     subprocess.run(["bash", "-n", str(BENCH / "gpu_suite.sh")], check=True)
+    subprocess.run(["bash", "-n", str(BENCH / "stage_device.sh")], check=True)
     joined = suite.replace("\\\n", " ")
     calls = re.findall(r"python ((?:benchmarks|examples)/\w+\.py)([^;&|>\n]*)", joined)
     # the train step builds its command lines from `common` and a per-algorithm `cmd`
