@@ -34,6 +34,7 @@ split -b "${part_mib}M" -d "$whl" "$whl.part." && rm "$whl"
 n=0; for part in "$whl".part.*; do n=$((n + 1)); mkdir -p "p$n"; mv "$part" "p$n/"; done
 mv small/* "p$n/" && rmdir small
 cd ..
+rm -rf .warp-cache  # only the current kernels: call 1 carries it beside p1
 "${PYTHON:-python}" benchmarks/precompile_cuda.py --envs ant humanoid --arch 90 --cache .warp-cache
 echo "tree $((tree / MiB)) MiB; parts of $part_mib MiB:"; du -sh .device-wheels/p* .warp-cache
 echo "calls: 1 carry [.device-wheels/p1, .warp-cache]; 2..$n carry [.device-wheels/pK]; call $n ends with: bash /tmp/dw/install.sh"
