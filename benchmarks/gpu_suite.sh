@@ -123,8 +123,8 @@ case "$what" in
     done ;;
   poll)  # after `BG=1 ... train`: wait up to ${2:-300} s while trainers run, show progress, pack runs/ into $OUT
     t0=$(date +%s)
-    while [ $(( $(date +%s) - t0 )) -lt "${2:-300}" ] && pgrep -f "[p]ython examples/train_" > /dev/null; do sleep 10; done
-    echo "trainers still running: $(pgrep -f '[p]ython examples/train_' | wc -l)"
+    while [ $(( $(date +%s) - t0 )) -lt "${2:-300}" ] && pgrep -f '^[^ ]*python[0-9.]* examples/train_' > /dev/null; do sleep 10; done
+    echo "trainers still running: $(pgrep -f '^[^ ]*python[0-9.]* examples/train_' | wc -l)"
     for d in runs/*/; do
       n=$(basename "$d"); e=$(ls "$d"logs/*/scalars/epoch_time_s.csv 2>/dev/null | head -1)
       r=$(ls "$d"logs/*/scalars/eval_reward.csv 2>/dev/null | head -1)
