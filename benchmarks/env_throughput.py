@@ -120,6 +120,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--block-dims", nargs="+", type=int, default=None,
                    help="CUDA block sizes of the fused solver's kernel to compare (default: Warp's 256 only); "
                         "precompile them with benchmarks/precompile_cuda.py --block-dims")
+    p.add_argument("--fast-math", action="store_true",
+                   help="also measure the fused solver's kernel built with NVRTC's --use_fast_math (rows marked 'fm')")
     p.add_argument("--raw-only", action="store_true", help="measure only the raw loop (and kernel times)")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
@@ -130,16 +132,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
         supported = getattr(get_env_class(name), "solvers", None)
         for solver in [s for s in args.solvers if s in supported] if supported else [None]:
             blocks = (args.block_dims or [None]) if solver == "fused" else [None]
-            cases += [(name, solver, b, n) for b in blocks for n in args.num_envs]
-    for name, solver, block_dim, n in cases:
+            maths = [False, True] if solver == "fused" and args.fast_math else [False]
+            cases += [(name, solver, b, fm, n) for b in blocks for fm in maths for n in args.num_envs]
+    for name, solver, block_dim, fast_math, n in cases:
             kwargs = {} if solver is None else {"solver": solver}
-            if block_dim is not None:
-                kwargs["solver_options"] = {"block_dim": block_dim}
+            options = {**({"block_dim": block_dim} if block_dim is not None else {}),
+                       **({"fast_math": True} if fast_math else {})}
+            if options:
+                kwargs["solver_options"] = options
             env = make_env(name, num_envs=n, device=device, seed=0, early_termination=False,
                            episode_length=10**6, **kwargs)
-            row = {"env": name, "solver": solver or "-", "num_envs": n, "horizon": args.horizon}
-            if block_dim is not None:
-                row["block_dim"] = block_dim
+            row = {"env": name, "solver": solver or "-", "num_envs": n, "horizon": args.horizon, **options}
             nan = float("nan")
             if not args.raw_only:
                 row["torchrl_fwd"] = measure(torchrl_window, env, args.horizon, False, args.repeats)
@@ -159,7 +162,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
           "| wrapper overhead (fwd+bwd) |")
     print("|---|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        solver = r["solver"] + (f" (block {r['block_dim']})" if "block_dim" in r else "")
+        solver = (r["solver"] + (f" (block {r['block_dim']})" if "block_dim" in r else "")
+                  + (" fm" if r.get("fast_math") else ""))
         print(f"| {r['env']} | {solver} | {r['num_envs']} | {r.get('torchrl_fwd', float('nan')):,.0f} | "
               f"{r.get('torchrl_fwd_bwd', float('nan')):,.0f} | "
               f"{r['raw_fwd']:,.0f} | {r['raw_fwd_bwd']:,.0f} | {100 * r['wrapper_overhead']:.0f} % |")

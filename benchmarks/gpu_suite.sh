@@ -6,6 +6,7 @@
 #   bash benchmarks/gpu_suite.sh fused        # issue 3: fused solver (cold start, throughput, kernel times), GPU tests
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
+#   bash benchmarks/gpu_suite.sh fastmath     # issue 4: the fused kernel with --use_fast_math: speed, and its GPU test
 #   bash benchmarks/gpu_suite.sh graph        # issue 3: CUDA-graph capture of a window: does it work, what it gains
 #   bash benchmarks/gpu_suite.sh window       # issue 3: the trainer's window in a CUDA graph: GPU tests, then Ant epoch times
 #   bash benchmarks/gpu_suite.sh train_ant 400  # issue 4: SHAC on Ant, 3 seeds at once, time-limited
@@ -55,6 +56,11 @@ case "$what" in
     timeout 540 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
       --block-dims 16 32 64 256 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks.json" \
       2>&1 | grep -v -i warn | tail -36 ;;
+  fastmath)  # issue 4: the fused kernel built with --use_fast_math vs the default, 64 worlds (compiles the
+              # fast-math modules here: ~1 min Ant, ~3 min Humanoid), then the GPU test that compares the two
+    timeout 400 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 --fast-math \
+      --raw-only --kernel-times --repeats 3 --device cuda:0 --out "$OUT/tp_fastmath.json" 2>&1 | grep -v -i warn | tail -10
+    timeout 150 python -m pytest -q -m gpu tests/test_gpu.py -k fast_math -p no:cacheprovider -rf 2>&1 | tail -5 ;;
   window)  # issue 3: ActorWindow(cuda_graph=True): replayed = eager (tests), then the epoch time with it (~3 min)
     timeout 200 python -m pytest -q -m gpu tests/test_gpu.py -k "window or stream" -p no:cacheprovider -rf 2>&1 | tail -15 \
       | tee "$OUT/pytest_window.txt"

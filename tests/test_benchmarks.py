@@ -26,7 +26,8 @@ def test_env_throughput(tmp_path):
     assert all(r["raw_fwd_bwd"] > 0 and r["torchrl_fwd_bwd"] > 0 for r in rows)
     assert len(json.loads(out.read_text())["rows"]) == 2
     raw = _load("env_throughput").main(["--envs", "ant", "--solvers", "fused", "--num-envs", "2", "--horizon", "2",
-                                        "--repeats", "1", "--block-dims", "32", "--raw-only"])
+                                        "--repeats", "1", "--block-dims", "32", "--raw-only", "--fast-math"])
+    assert [r.get("fast_math", False) for r in raw] == [False, True]
     assert raw[0]["block_dim"] == 32 and "torchrl_fwd" not in raw[0]
 
 

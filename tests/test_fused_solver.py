@@ -133,16 +133,18 @@ def test_solver_argument_is_validated():
 
 
 def test_solver_options_are_validated_and_block_dim_changes_nothing_on_cpu():
-    with pytest.raises(ValueError, match=r"solver_options \['bogus'\].*takes \['block_dim'\]"):
+    with pytest.raises(ValueError, match=r"solver_options \['bogus'\].*takes \['block_dim', 'fast_math'\]"):
         make_env("ant", num_envs=1, solver_options={"bogus": 1})
     with pytest.raises(ValueError, match="not options of solver='newton'"):
         make_env("ant", num_envs=1, solver="newton", solver_options={"block_dim": 32})
     with pytest.raises(ValueError, match="block_dim must be None or an int"):
         make_env("ant", num_envs=1, solver_options={"block_dim": 0})
-    # on the CPU the block size is a CUDA launch detail: same module, same trajectory
+    with pytest.raises(ValueError, match="fast_math must be True or False"):
+        make_env("ant", num_envs=1, solver_options={"fast_math": 1})
+    # on the CPU the block size and fast math are CUDA build details: same module, same trajectory
     a = make_env("ant", num_envs=2, seed=3)
-    b = make_env("ant", num_envs=2, seed=3, solver_options={"block_dim": 32})
-    assert b.sim.block_dim == 32 and a.sim._module is b.sim._module
+    b = make_env("ant", num_envs=2, seed=3, solver_options={"block_dim": 32, "fast_math": True})
+    assert b.sim.block_dim == 32 and b.sim.fast_math and a.sim._module is b.sim._module
     ta, tb = a.reset(), b.reset()
     for _ in range(3):
         ta["action"] = tb["action"] = torch.full((2, 8), 0.3)

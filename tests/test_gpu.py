@@ -35,6 +35,32 @@ def test_cuda_matches_cpu_forward_and_gradient(name):
     torch.testing.assert_close(g_gpu, g_cpu, rtol=2e-2, atol=1e-3 * g_cpu.abs().max().item() + 1e-5)
 
 
+@pytest.mark.parametrize("name", ["ant", "humanoid"])
+def test_fast_math_kernel_matches_the_default_kernel(name):
+    # solver_options={"fast_math": True}: approximate division, sqrt and transcendentals in the fused
+    # kernel; over a few steps the reward and its gradient stay within float32 approximation error
+    start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
+
+    def run(options):
+        env = make_env(name, num_envs=4, device="cuda:0", seed=0, solver_options=options)
+        td = start.clone().to("cuda:0")
+        a = torch.full((4, env.action_dim), 0.3, device="cuda:0", requires_grad=True)
+        total = 0.0
+        for t in range(4):
+            td["action"] = a if t == 0 else torch.zeros_like(a)
+            td = env.step(td)
+            total = total + td["next", "reward"].sum()
+            td = step_mdp(td)
+        (g,) = torch.autograd.grad(total, a)
+        return env, total.detach().cpu(), g.cpu()
+
+    env_fm, r_fm, g_fm = run({"fast_math": True})
+    env_default, r, g = run({})
+    assert env_fm.sim._module is not env_default.sim._module  # a module of its own
+    torch.testing.assert_close(r_fm, r, rtol=1e-3, atol=1e-3)
+    torch.testing.assert_close(g_fm, g, rtol=2e-2, atol=1e-3 * g.abs().max().item() + 1e-5)
+
+
 @pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant", "humanoid"] if n in list_envs()])
 def test_cuda_specs(name):
     check_env_specs(make_env(name, num_envs=8, device="cuda:0", seed=0))

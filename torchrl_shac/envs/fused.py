@@ -722,10 +722,10 @@ def _load_generated(source: str, tag: str, options: dict):
     return module
 
 
-def kernel_module(source: str, *, cpu: bool, block_dim: int | None = None):
+def kernel_module(source: str, *, cpu: bool, block_dim: int | None = None, fast_math: bool = False):
     """The Python module (a Warp module) of a generated source, for CPU or for CUDA builds
-    (``block_dim``: CUDA threads per block, Warp's default 256 when ``None``; a module is
-    compiled per block size).
+    (``block_dim``: CUDA threads per block, Warp's default 256 when ``None``; ``fast_math``:
+    NVRTC's ``--use_fast_math``; a module is compiled per combination; both are ignored for the CPU).
 
     ``benchmarks/precompile_cuda.py`` uses it to compile the CUDA module ahead of time into a
     Warp kernel cache that a GPU machine can then load without compiling.
@@ -738,6 +738,9 @@ def kernel_module(source: str, *, cpu: bool, block_dim: int | None = None):
     if block_dim is not None and not cpu:
         options["block_dim"] = int(block_dim)
         tag += f"_b{int(block_dim)}"
+    if fast_math and not cpu:
+        options["fast_math"] = True
+        tag += "_fm"
     return _load_generated(source, tag, options)
 
 
@@ -754,22 +757,31 @@ class FusedArticulatedSim(ArticulationSolver):
             worlds over more streaming multiprocessors, each with its own L1 cache for the
             kernel's large per-thread stack (measure with ``benchmarks/env_throughput.py
             --block-dims``). Each value compiles its own CUDA module.
+        fast_math: compile the CUDA kernel with NVRTC's ``--use_fast_math`` (approximate division,
+            square root and transcendentals, flush-to-zero; ignored on the CPU). The kernel is one
+            thread's long dependent chain per world, so these instructions' latency is much of its
+            time; the results differ from the default build by float32 approximation error
+            (measure with ``benchmarks/env_throughput.py --fast-math``). Off by default.
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
     #: keyword arguments beyond :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s (the
     #: envs' ``solver_options``)
-    options: tuple[str, ...] = ("block_dim",)
+    options: tuple[str, ...] = ("block_dim", "fast_math")
 
-    def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
+    def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, fast_math: bool = False,
+                 **kwargs) -> None:
         if block_dim is not None and (isinstance(block_dim, bool) or not isinstance(block_dim, int)
                                       or not 1 <= block_dim <= 1024):
             raise ValueError(f"block_dim must be None or an int in [1, 1024], got {block_dim!r}.")
+        if not isinstance(fast_math, bool):
+            raise ValueError(f"fast_math must be True or False, got {fast_math!r}.")
         super().__init__(template, **kwargs)
         self.block_dim = block_dim
+        self.fast_math = fast_math
         gear, act_offset = kwargs["gear"], self.act_offset
         self.source = generate_kernel_source(template, gear=gear, act_offset=act_offset, implicit=self.implicit_contact)
-        self._module = kernel_module(self.source, cpu=self.device.is_cpu, block_dim=block_dim)
+        self._module = kernel_module(self.source, cpu=self.device.is_cpu, block_dim=block_dim, fast_math=fast_math)
         self._kernel = self._module.control_step_kernel
         self._scratch: dict[str, wp.array] = {}
 
