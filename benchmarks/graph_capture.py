@@ -158,7 +158,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             row = {"env": name, "num_envs": args.num_envs, "horizon": args.horizon, "window": kind}
             leaves = list(actor.parameters()) if kind == "shac" else [actions]
 
-            def eager():
+            # bound now: the closures are called (and captured into a graph) within this iteration
+            def eager(env=env, actor=actor, loss=loss, start=start, actions=actions, kind=kind, leaves=leaves):
                 for t in leaves:
                     t.grad = None
                 if kind == "shac":
@@ -167,7 +168,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 else:
                     window(env, start, actions, kind).backward()
 
-            def grads() -> torch.Tensor:
+            def grads(leaves=leaves) -> torch.Tensor:
                 return torch.cat([t.grad.reshape(-1) if t.grad is not None else t.new_zeros(t.numel()) for t in leaves])
 
             row["eager_s"] = measure(eager, args.repeats)

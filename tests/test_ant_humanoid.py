@@ -124,7 +124,7 @@ def test_step_observation_kernel_matches_torch_formula(name):
     st = env.step(td2)["next", "state"]
     ref2 = torch_observation(env, st, a2)
     g_torch = torch.autograd.grad((ref2 * w).sum(), [a2, td2["state", "joint_q"]])
-    for gk, gt in zip(g_kernel, g_torch):
+    for gk, gt in zip(g_kernel, g_torch, strict=True):
         assert torch.allclose(gk, gt, atol=1e-4, rtol=1e-4)
 
 

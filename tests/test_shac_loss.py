@@ -146,7 +146,7 @@ def test_state_dict_round_trip_and_soft_update():
     sd = loss.state_dict()
     other = _loss(c=0.0)
     other.load_state_dict(sd)
-    for (n1, t1), (n2, t2) in zip(loss.state_dict().items(), other.state_dict().items()):
+    for (n1, t1), (n2, t2) in zip(loss.state_dict().items(), other.state_dict().items(), strict=True):
         assert n1 == n2 and torch.equal(t1, t2)
 
 

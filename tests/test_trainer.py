@@ -64,7 +64,7 @@ def test_resume_equals_uninterrupted_run(tmp_path, optimizer):
     resumed.train()
     assert resumed.epoch == 4 and resumed.env_steps == full.env_steps
     assert torch.equal(_actor_vector(full), _actor_vector(resumed))
-    for (n, a), (_, b) in zip(full.loss.state_dict().items(), resumed.loss.state_dict().items()):
+    for (n, a), (_, b) in zip(full.loss.state_dict().items(), resumed.loss.state_dict().items(), strict=True):
         assert torch.equal(a, b), n
 
 
@@ -161,7 +161,7 @@ def test_bptt_mode_trains_no_critic(tmp_path):
     actor_before = _actor_vector(trainer)
     metrics = trainer.train_epoch()
     assert "loss_value" not in metrics
-    assert all(torch.equal(a, b) for a, b in zip(before, trainer.critic_params))
+    assert all(torch.equal(a, b) for a, b in zip(before, trainer.critic_params, strict=True))
     assert not torch.equal(actor_before, _actor_vector(trainer))
 
 

@@ -315,7 +315,7 @@ class TestNoisyActionTransform:
         assert torch.equal(r["action"], torch.full((5, 1), 3.0))
         env = TransformedEnv(GymEnv("Pendulum-v1"), NoisyActionTransform(0.3))
         with pytest.warns(UserWarning, match="low=/high="):
-            env.action_spec
+            _ = env.action_spec
 
 
 # ====================================================================== PhysicsVariation
@@ -539,7 +539,8 @@ def test_standard_observation_norm_equals_torchrl_observation_norm():
     g = torch.Generator().manual_seed(0)
     loc, scale = torch.randn(5, generator=g), 0.5 + torch.rand(5, generator=g)
     kw = dict(in_keys=["observation"], out_keys=["observation_norm"])
-    ours = TransformedEnv(make_env("cartpole_swingup", num_envs=3, seed=0), StandardObservationNorm(loc.clone(), scale.clone(), **kw))
+    ours = TransformedEnv(make_env("cartpole_swingup", num_envs=3, seed=0),
+                          StandardObservationNorm(loc.clone(), scale.clone(), **kw))
     theirs = TransformedEnv(make_env("cartpole_swingup", num_envs=3, seed=0),
                             ObservationNorm(loc=loc.clone(), scale=scale.clone(), standard_normal=True, **kw))
     assert ours.observation_spec == theirs.observation_spec

@@ -116,14 +116,14 @@ class WarpStepFunction(torch.autograd.Function):
                 "pass retain_graph=False and re-simulate if you need a second backward."
             )
         with ctx.env.torch_stream():
-            for arr, g in zip(ctx.out_arrays, grad_outputs[:-1]):  # the last output is the finite mask
+            for arr, g in zip(ctx.out_arrays, grad_outputs[:-1], strict=True):  # the last output is the finite mask
                 if g is not None:
                     arr.grad._tensor.copy_(g.reshape(-1))
             tape.backward()
         # the gradient buffers are this step's own (see WarpEnv._simulate_tensors): no copy needed
         grads = [
             None if arr is None or arr.grad is None else arr.grad._tensor.view(shape)
-            for arr, shape in zip(ctx.in_arrays, ctx.shapes)
+            for arr, shape in zip(ctx.in_arrays, ctx.shapes, strict=True)
         ]
         ctx.tape = None
         ctx.in_arrays = ctx.out_arrays = None

@@ -326,16 +326,16 @@ class WarpEnv(EnvBase):
         outs = [torch.empty((n, d), dtype=torch.float32, device=self.device) for d in dims.values()]
         grads: list[torch.Tensor | None] = [None] * (n_in + len(outs))
         if record:
-            sizes = [t.numel() for t, f in zip(ins, flags) if f] + [o.numel() for o in outs]
+            sizes = [t.numel() for t, f in zip(ins, flags, strict=True) if f] + [o.numel() for o in outs]
             buf = iter(torch.zeros(sum(sizes), dtype=torch.float32, device=self.device).split(sizes))
             grads = [next(buf) if f else None for f in flags] + [next(buf) for _ in outs]
         # every Warp launch goes on torch's stream
         with self.torch_stream():
-            views = [warp_view(t, g) for t, g in zip(ins, grads)]
+            views = [warp_view(t, g) for t, g in zip(ins, grads, strict=False)]
             a_wp = views[0]
-            s_in = dict(zip(self._state_dims, views[1:1 + len(states)]))
-            p_in = dict(zip(self._nominal_params, views[1 + len(states):n_in]))
-            s_out = {k: warp_view(o.view(-1), g) for k, o, g in zip(dims, outs, grads[n_in:])}
+            s_in = dict(zip(self._state_dims, views[1:1 + len(states)], strict=True))
+            p_in = dict(zip(self._nominal_params, views[1 + len(states):n_in], strict=True))
+            s_out = {k: warp_view(o.view(-1), g) for k, o, g in zip(dims, outs, grads[n_in:], strict=True)}
             if record:
                 tape = wp.Tape()
                 with tape:
@@ -426,13 +426,13 @@ class WarpEnv(EnvBase):
             with torch.no_grad():
                 *outs, ok = self._simulate_tensors(action, states, params)
         n_state = len(self._state_dims)
-        next_state = dict(zip(self._state_dims, outs[:n_state]))
-        aux = dict(zip(self._aux_dims, outs[n_state:]))
+        next_state = dict(zip(self._state_dims, outs[:n_state], strict=True))
+        aux = dict(zip(self._aux_dims, outs[n_state:], strict=True))
         # no host sync on the hot path: the masks are applied unconditionally (cheap, elementwise)
         keep = ok.unsqueeze(-1)
-        next_state = {k: torch.where(keep, v, s.detach()) for (k, v), s in zip(next_state.items(), states)}
+        next_state = {k: torch.where(keep, v, s.detach()) for (k, v), s in zip(next_state.items(), states, strict=True)}
         aux = {k: torch.where(keep, v, 0.0) for k, v in aux.items()}
-        param_map = dict(zip(self._nominal_params, params))
+        param_map = dict(zip(self._nominal_params, params, strict=True))
         self._last_params.clear()  # updated in place: an attribute assignment on an EnvBase is slow
         self._last_params.update(param_map)
         full = {**next_state, **aux}

@@ -69,7 +69,7 @@ def plot_heatmaps(
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6), dpi=150, squeeze=False, sharey=True)
     im = None
     mid = 0.5 * (vmin + vmax)  # dark cells get white text
-    for i, (ax, name) in enumerate(zip(axes[0], names)):
+    for i, (ax, name) in enumerate(zip(axes[0], names, strict=True)):
         grid = grids[name].float().cpu().numpy()
         im = ax.imshow(grid, origin="lower", aspect="auto", vmin=vmin, vmax=vmax, cmap="viridis")
         for r in range(grid.shape[0]):

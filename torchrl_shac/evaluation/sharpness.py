@@ -94,20 +94,21 @@ def policy_sharpness(
 
     def loss_at(eps: list[torch.Tensor] | None, grad: bool = False) -> tuple[float, list[torch.Tensor] | None]:
         with torch.no_grad():
-            for p, o, e in zip(params, original, eps or [None] * len(params)):
+            for p, o, e in zip(params, original, eps or [None] * len(params), strict=True):
                 p.copy_(o if e is None else o + e)
         env.set_seed(seed + 1)  # the same initial-state noise for every evaluation
         with torch.set_grad_enabled(grad):
             loss = _window_loss(env, policy, start, horizon)
             grads = torch.autograd.grad(loss, params, allow_unused=True) if grad else None
         if grads is not None:
-            grads = [torch.zeros_like(p) if g is None else torch.nan_to_num(g) for p, g in zip(params, grads)]
+            grads = [torch.zeros_like(p) if g is None else torch.nan_to_num(g)
+                     for p, g in zip(params, grads, strict=True)]
         return float(loss.detach()), grads
 
     def project(direction: list[torch.Tensor]) -> list[torch.Tensor]:
         """``rho T d / ||d||``, i.e. a point on the ball's surface along T-scaled ``d``."""
         norm = torch.sqrt(sum((d**2).sum() for d in direction)).clamp_min(1e-12)
-        return [rho * t * d / norm for t, d in zip(scale, direction)]
+        return [rho * t * d / norm for t, d in zip(scale, direction, strict=True)]
 
     try:
         base, g = loss_at(None, grad=True)
@@ -116,20 +117,20 @@ def policy_sharpness(
         for _ in range(num_random):
             u = [torch.randn(o.shape, generator=gen).to(o.device) for o in original]
             increases.append(loss_at(project(u))[0] - base)
-        eps = project([t * gi for t, gi in zip(scale, g)])  # rho T^2 g / ||T g||
+        eps = project([t * gi for t, gi in zip(scale, g, strict=True)])  # rho T^2 g / ||T g||
         adv, _ = loss_at(eps)
         for _ in range(ascent_steps):
             _, g = loss_at(eps, grad=True)
             # ascend in the scaled coordinates eps~ = T^-1 eps, then back onto the sphere ||eps~|| = rho
-            tilde = [e / t + rho * t * gi / torch.sqrt(sum(((t * gj) ** 2).sum() for t, gj in zip(scale, g)))
-                     .clamp_min(1e-12) for e, t, gi in zip(eps, scale, g)]
+            norm_tg = torch.sqrt(sum(((t * gj) ** 2).sum() for t, gj in zip(scale, g, strict=True))).clamp_min(1e-12)
+            tilde = [e / t + rho * t * gi / norm_tg for e, t, gi in zip(eps, scale, g, strict=True)]
             candidate = project(tilde)
             value, _ = loss_at(candidate)
             if value > adv:
                 adv, eps = value, candidate
     finally:
         with torch.no_grad():
-            for p, o in zip(params, original):
+            for p, o in zip(params, original, strict=True):
                 p.copy_(o)
     return {
         "base_loss": base,

@@ -252,8 +252,8 @@ def _report(results: dict[str, Any], figures: Mapping[str, Path]) -> str:
               "| algorithm | " + " | ".join(f"λ={x:g}" for x in results["noise_levels"]) + " |",
               "|---|" + "---:|" * len(results["noise_levels"])]
     for algo, e in results["algorithms"].items():
-        lines.append(f"| {algo} | " + " | ".join(f"{m:.1f} ± {s:.1f}" for m, s in zip(e["noise"]["mean"],
-                                                                                   e["noise"]["std"])) + " |")
+        cells = [f"{m:.1f} ± {s:.1f}" for m, s in zip(e["noise"]["mean"], e["noise"]["std"], strict=True)]
+        lines.append(f"| {algo} | " + " | ".join(cells) + " |")
     if results["friction"] and all("friction" in e for e in results["algorithms"].values()):
         lines += ["", "## Reward vs friction", ""]
         if "friction" in figures:
@@ -263,7 +263,7 @@ def _report(results: dict[str, Any], figures: Mapping[str, Path]) -> str:
                   "|---|" + "---:|" * len(results["friction"])]
         for algo, e in results["algorithms"].items():
             lines.append(f"| {algo} | " + " | ".join(
-                f"{m:.1f} ± {s:.1f}" for m, s in zip(e["friction"]["mean"], e["friction"]["std"])) + " |")
+                f"{m:.1f} ± {s:.1f}" for m, s in zip(e["friction"]["mean"], e["friction"]["std"], strict=True)) + " |")
     if "contact" in figures:
         lines += ["", "## Reward over contact stiffness and damping", "",
                   f"![contact]({Path(figures['contact']).name})"]

@@ -77,7 +77,7 @@ class DistributedContext:
         dist.all_reduce(flat, op=dist.ReduceOp.SUM)
         flat /= self.world_size
         offset = 0
-        for p, g in zip(params, grads):
+        for p, g in zip(params, grads, strict=True):
             n = g.numel()
             p.grad = flat[offset:offset + n].view_as(p).clone()
             offset += n
