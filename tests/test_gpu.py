@@ -11,26 +11,27 @@ from torchrl_shac.envs import list_envs, make_env
 pytestmark = [pytest.mark.gpu, pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")]
 
 
+def _reward_and_action_gradient(env, start):
+    """The summed reward of 4 steps from ``start`` (the first action 0.3, then zeros) and its gradient
+    w.r.t. the first action, both on the CPU."""
+    td = start.clone().to(env.device)
+    a = torch.full((env.num_envs, env.action_dim), 0.3, device=env.device, requires_grad=True)
+    total = 0.0
+    for t in range(4):
+        td["action"] = a if t == 0 else torch.zeros_like(a)
+        td = env.step(td)
+        total = total + td["next", "reward"].sum()
+        td = step_mdp(td)
+    (g,) = torch.autograd.grad(total, a)
+    return total.detach().cpu(), g.cpu()
+
+
 @pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant", "humanoid"] if n in list_envs()])
 def test_cuda_matches_cpu_forward_and_gradient(name):
     # the same start state on both devices (CPU and CUDA generators draw different numbers)
     start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
-
-    def run(device):
-        env = make_env(name, num_envs=4, device=device, seed=0)
-        td = start.clone().to(device)
-        a = torch.full((4, env.action_dim), 0.3, device=device, requires_grad=True)
-        total = 0.0
-        for t in range(4):
-            td["action"] = a if t == 0 else torch.zeros_like(a)
-            td = env.step(td)
-            total = total + td["next", "reward"].sum()
-            td = step_mdp(td)
-        (g,) = torch.autograd.grad(total, a)
-        return total.detach().cpu(), g.cpu()
-
-    r_cpu, g_cpu = run("cpu")
-    r_gpu, g_gpu = run("cuda:0")
+    r_cpu, g_cpu = _reward_and_action_gradient(make_env(name, num_envs=4, device="cpu", seed=0), start)
+    r_gpu, g_gpu = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0), start)
     torch.testing.assert_close(r_gpu, r_cpu, rtol=1e-3, atol=1e-3)
     torch.testing.assert_close(g_gpu, g_cpu, rtol=2e-2, atol=1e-3 * g_cpu.abs().max().item() + 1e-5)
 
@@ -40,23 +41,11 @@ def test_fast_math_kernel_matches_the_default_kernel(name):
     # solver_options={"fast_math": True}: approximate division, sqrt and transcendentals in the fused
     # kernel; over a few steps the reward and its gradient stay within float32 approximation error
     start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
-
-    def run(options):
-        env = make_env(name, num_envs=4, device="cuda:0", seed=0, solver_options=options)
-        td = start.clone().to("cuda:0")
-        a = torch.full((4, env.action_dim), 0.3, device="cuda:0", requires_grad=True)
-        total = 0.0
-        for t in range(4):
-            td["action"] = a if t == 0 else torch.zeros_like(a)
-            td = env.step(td)
-            total = total + td["next", "reward"].sum()
-            td = step_mdp(td)
-        (g,) = torch.autograd.grad(total, a)
-        return env, total.detach().cpu(), g.cpu()
-
-    env_fm, r_fm, g_fm = run({"fast_math": True})
-    env_default, r, g = run({})
+    env_fm = make_env(name, num_envs=4, device="cuda:0", seed=0, solver_options={"fast_math": True})
+    env_default = make_env(name, num_envs=4, device="cuda:0", seed=0)
     assert env_fm.sim._module is not env_default.sim._module  # a module of its own
+    r_fm, g_fm = _reward_and_action_gradient(env_fm, start)
+    r, g = _reward_and_action_gradient(env_default, start)
     torch.testing.assert_close(r_fm, r, rtol=1e-3, atol=1e-3)
     torch.testing.assert_close(g_fm, g, rtol=2e-2, atol=1e-3 * g.abs().max().item() + 1e-5)
 
