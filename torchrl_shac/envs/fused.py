@@ -272,12 +272,12 @@ def _snap(a) -> np.ndarray:
 
 
 def _vec3(v) -> str:
-    v = _snap(np.asarray(v, dtype=np.float64)[:3])
+    v = _snap(np.asarray(v)[:3])
     return f"wp.vec3({_f(v[0])}, {_f(v[1])}, {_f(v[2])})"
 
 
 def _quat(q) -> str:
-    q = _snap(np.asarray(q, dtype=np.float64)[:4])
+    q = _snap(np.asarray(q)[:4])
     return f"wp.quat({_f(q[0])}, {_f(q[1])}, {_f(q[2])}, {_f(q[3])})"
 
 
@@ -287,7 +287,7 @@ def _transform(t) -> str:
 
 
 def _mat33(m) -> str:
-    m = _snap(np.asarray(m, dtype=np.float64).reshape(3, 3))
+    m = _snap(np.asarray(m).reshape(3, 3))
     return "wp.mat33(" + ", ".join(_f(x) for x in m.reshape(-1)) + ")"
 
 

@@ -240,6 +240,12 @@ def _write_csv(path: Path, xname: str, xs: Sequence[float], curves: Mapping[str,
     path.write_text("\n".join(lines) + "\n")
 
 
+def _mean_std_row(algo: str, stats: Mapping[str, Sequence[float]]) -> str:
+    """A Markdown table row ``| algo | mean ± std | ...`` of one sweep's per-point statistics."""
+    cells = [f"{m:.1f} ± {s:.1f}" for m, s in zip(stats["mean"], stats["std"], strict=True)]
+    return f"| {algo} | " + " | ".join(cells) + " |"
+
+
 def _report(results: dict[str, Any], figures: Mapping[str, Path]) -> str:
     env = results["env"]
     lines = [f"# Robustness study: {env}", "",
@@ -251,9 +257,7 @@ def _report(results: dict[str, Any], figures: Mapping[str, Path]) -> str:
     lines += [
               "| algorithm | " + " | ".join(f"λ={x:g}" for x in results["noise_levels"]) + " |",
               "|---|" + "---:|" * len(results["noise_levels"])]
-    for algo, e in results["algorithms"].items():
-        cells = [f"{m:.1f} ± {s:.1f}" for m, s in zip(e["noise"]["mean"], e["noise"]["std"], strict=True)]
-        lines.append(f"| {algo} | " + " | ".join(cells) + " |")
+    lines += [_mean_std_row(algo, e["noise"]) for algo, e in results["algorithms"].items()]
     if results["friction"] and all("friction" in e for e in results["algorithms"].values()):
         lines += ["", "## Reward vs friction", ""]
         if "friction" in figures:
@@ -261,9 +265,7 @@ def _report(results: dict[str, Any], figures: Mapping[str, Path]) -> str:
         lines += [
                   "| algorithm | " + " | ".join(f"μ={x:g}" for x in results["friction"]) + " |",
                   "|---|" + "---:|" * len(results["friction"])]
-        for algo, e in results["algorithms"].items():
-            lines.append(f"| {algo} | " + " | ".join(
-                f"{m:.1f} ± {s:.1f}" for m, s in zip(e["friction"]["mean"], e["friction"]["std"], strict=True)) + " |")
+        lines += [_mean_std_row(algo, e["friction"]) for algo, e in results["algorithms"].items()]
     if "contact" in figures:
         lines += ["", "## Reward over contact stiffness and damping", "",
                   f"![contact]({Path(figures['contact']).name})"]
