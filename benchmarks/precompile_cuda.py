@@ -1,6 +1,7 @@
 """Compile the fused solver's CUDA kernels ahead of time into a Warp kernel cache (no GPU needed).
 
     python benchmarks/precompile_cuda.py --envs ant humanoid hopper cheetah --arch 90 --cache .warp-cache
+    python benchmarks/precompile_cuda.py --envs ant humanoid --fast-math on --cache .warp-cache-fm
 
 On a GPU machine, ``export WARP_CACHE_PATH=$PWD/.warp-cache`` then finds the generated modules
 compiled (an sm_90 cubin each) instead of spending minutes in NVRTC on the first step. The module
@@ -23,6 +24,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--cache", default=".warp-cache", help="Warp kernel cache directory to compile into")
     p.add_argument("--block-dims", nargs="+", type=int, default=[0],
                    help="CUDA block sizes to compile for (0: Warp's default, 256; a module per size)")
+    p.add_argument("--fast-math", choices=["off", "on", "both"], default="off",
+                   help="compile the default build, the --use_fast_math build (solver_options={'fast_math': True}), or both")
     args = p.parse_args(argv)
     os.environ["WARP_CACHE_PATH"] = os.path.abspath(args.cache)  # read when Warp initialises, below
     import warp as wp
@@ -32,13 +35,15 @@ def main(argv: list[str] | None = None) -> None:
 
     for name in args.envs:
         env = make_env(name, num_envs=1, seed=0)
+        fast = {"off": [False], "on": [True], "both": [False, True]}[args.fast_math]
         for block_dim in args.block_dims:
-            # the source the env built, compiled for CUDA
-            module = kernel_module(env.sim.source, cpu=False, block_dim=block_dim or None)
-            t0 = time.perf_counter()
-            wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
-            print(json.dumps({"env": name, "block_dim": block_dim or 256, "module": module.__name__,
-                              "compile_s": time.perf_counter() - t0}), flush=True)
+            for fast_math in fast:
+                # the source the env built, compiled for CUDA
+                module = kernel_module(env.sim.source, cpu=False, block_dim=block_dim or None, fast_math=fast_math)
+                t0 = time.perf_counter()
+                wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
+                print(json.dumps({"env": name, "block_dim": block_dim or 256, "fast_math": fast_math,
+                                  "module": module.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
 
 
 if __name__ == "__main__":
