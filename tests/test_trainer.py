@@ -68,6 +68,37 @@ def test_resume_equals_uninterrupted_run(tmp_path, optimizer):
         assert torch.equal(a, b), n
 
 
+def _csv_steps(run_dir: Path) -> dict[str, list[float]]:
+    return {f.name: [float(ln.split(",")[0]) for ln in f.read_text().splitlines() if ln]
+            for f in sorted(run_dir.rglob("scalars/*.csv"))}
+
+
+def test_resume_after_a_kill_drops_the_csv_rows_of_the_lost_epochs(tmp_path):
+    """A run killed between checkpoints logged an epoch it repeats on resume: its CSVs end up with
+    the rows of an uninterrupted run, each step once."""
+    kw = dict(logger="csv", checkpoint_interval=2, eval_interval=2)
+    SHACTrainer(_cfg(tmp_path / "a", **kw)).train()
+    first = SHACTrainer(_cfg(tmp_path / "b", **kw))
+    train_epoch = first.train_epoch
+
+    def killed_in_epoch_4():
+        if first.epoch == 3:  # epoch 3 is logged, its checkpoint (epoch 2) is older
+            raise RuntimeError("machine lost")
+        return train_epoch()
+
+    first.train_epoch = killed_in_epoch_4
+    with pytest.raises(RuntimeError, match="machine lost"):
+        first.train()
+    logged = _csv_steps(tmp_path / "b")
+    assert len(set(logged["epoch_time_s.csv"])) == 3  # epochs 1-3 were logged before the kill
+    del first
+    resumed = SHACTrainer(_cfg(tmp_path / "b", **kw))
+    resumed.train()
+    assert resumed.epoch == 4
+    full, after = _csv_steps(tmp_path / "a"), _csv_steps(tmp_path / "b")
+    assert after == full and len(after["epoch_time_s.csv"]) == 4
+
+
 def test_resume_of_a_checkpoint_from_another_device_type(tmp_path):
     """A GPU run's checkpoint resumes on the CPU: the env generator's CUDA state (a seed and an
     offset) cannot be loaded into a CPU generator, so it is re-seeded from it, with a warning, and

@@ -6,7 +6,9 @@ subclasses :class:`TrainingLoop` and provides ``train_epoch()``, ``evaluate()``,
 periodic evaluation, logging, checkpoints, the wall-clock budget, the progress bar and
 ``summary.json``. A ``SIGTERM`` (what ``timeout``, Slurm and most job schedulers send) ends the run
 like the wall-clock budget does: the current epoch finishes, then an evaluation, a checkpoint and
-the summary are written, and rerunning the command resumes.
+the summary are written, and rerunning the command resumes. A run killed without that chance
+(``SIGKILL``, a lost machine) resumes from its last checkpoint; the CSV logs' rows of the epochs
+after it are dropped on resume, since those epochs run again.
 """
 
 from __future__ import annotations
@@ -157,6 +159,29 @@ class TrainingLoop:
             torch.distributed.broadcast(flag, src=0)
         return bool(flag.item())
 
+    def _drop_logs_after_checkpoint(self) -> int:
+        """On resume, remove the CSV logger's rows of steps after the checkpoint's ``env_steps``:
+        a run killed between two checkpoints logged epochs that the resumed run repeats, and its
+        CSVs would hold them twice. Other loggers (TensorBoard, wandb) keep what they wrote.
+
+        Returns:
+            The number of rows removed.
+        """
+        from torchrl.record.loggers.csv import CSVLogger
+
+        if not isinstance(self.logger, CSVLogger) or not self.dist.is_main:
+            return 0
+        removed = 0
+        for path in (Path(self.logger.experiment.log_dir) / "scalars").glob("*.csv"):
+            lines = path.read_text().splitlines(keepends=True)
+            kept = [ln for ln in lines if not ln.strip() or float(ln.split(",", 1)[0]) <= self.env_steps]
+            if len(kept) < len(lines):
+                removed += len(lines) - len(kept)
+                tmp = path.with_suffix(".csv.tmp")
+                tmp.write_text("".join(kept))
+                os.replace(tmp, path)
+        return removed
+
     def _progress_desc(self) -> str:
         return f"{self.config.env} {self.algorithm}"
 
@@ -190,6 +215,7 @@ class TrainingLoop:
         cfg = self.config
         if cfg.resume and self.checkpoint_path.is_file():
             self.load_state_dict(load_checkpoint(self.checkpoint_path, map_location=self.device))
+            self._drop_logs_after_checkpoint()
         if self.initial_eval_reward is None:
             self.initial_eval_reward = self.last_eval_reward = self.evaluate()
             self._save_best(self.initial_eval_reward)
