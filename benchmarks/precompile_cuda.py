@@ -25,7 +25,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--block-dims", nargs="+", type=int, default=[0],
                    help="CUDA block sizes to compile for (0: Warp's default, 256; a module per size)")
     p.add_argument("--fast-math", choices=["off", "on", "both"], default="off",
-                   help="compile the default build, the --use_fast_math build (solver_options={'fast_math': True}), or both")
+                   help="compile the default build, the --use_fast_math build "
+                        "(solver_options={'fast_math': True}), or both")
     args = p.parse_args(argv)
     os.environ["WARP_CACHE_PATH"] = os.path.abspath(args.cache)  # read when Warp initialises, below
     import warp as wp
