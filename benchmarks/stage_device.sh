@@ -12,8 +12,9 @@
 # Then N calls back to back (the machine is released after 30 s idle; if a call says the machine was
 # taken back, start again from call 1). It prints them; the first is
 #   carry [".device-wheels/p1", ".warp-cache"]:  mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/
-# the middle ones `cp .device-wheels/pK/* /tmp/dw/`, the last `cp .device-wheels/pN/* /tmp/dw/ && bash
-# /tmp/dw/install.sh && <work>`, with, in every call that runs code:
+# the middle ones `test -d /tmp/dw && cp .device-wheels/pK/* /tmp/dw/` (the test fails at once on a fresh
+# machine, i.e. after a take-back), the last, carrying pN: `test -d /tmp/dw && cp .device-wheels/pN/*
+# /tmp/dw/ && bash /tmp/dw/install.sh && <work>`, with, in every call that runs code:
 #   export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=$PWD/.warp-cache PYTHONUNBUFFERED=1
 # Anything a later session needs (checkpoints to resume, policies to evaluate) must come back through
 # $OUT and be committed: see docs/benchmarks.md, *Owed measurements*.
@@ -37,4 +38,9 @@ cd ..
 rm -rf .warp-cache  # only the current kernels: call 1 carries it beside p1
 "${PYTHON:-python}" benchmarks/precompile_cuda.py --envs ant humanoid --arch 90 --cache .warp-cache
 echo "tree $((tree / MiB)) MiB; parts of $part_mib MiB:"; du -sh .device-wheels/p* .warp-cache
-echo "calls: 1 carry [.device-wheels/p1, .warp-cache]; 2..$n carry [.device-wheels/pK]; call $n ends with: bash /tmp/dw/install.sh"
+echo "call 1: carry [\".device-wheels/p1\", \".warp-cache\"]: mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/"
+for k in $(seq 2 $((n - 1))); do
+  echo "call $k: carry [\".device-wheels/p$k\"]: test -d /tmp/dw && cp .device-wheels/p$k/* /tmp/dw/"
+done
+echo "call $n: carry [\".device-wheels/p$n\"]: test -d /tmp/dw && cp .device-wheels/p$n/* /tmp/dw/ && bash /tmp/dw/install.sh && <work>"
+echo "every call that runs code: export PYTHONPATH=/tmp/site:\$PWD WARP_CACHE_PATH=\$PWD/.warp-cache PYTHONUNBUFFERED=1"
