@@ -96,6 +96,31 @@ def test_graph_capture_shac_window_runs_eagerly():
             torch.testing.assert_close(a, b)
 
 
+def test_kernel_resources_parses_ptxas_output():
+    # ptxas 13.0 -v on the fused Ant module (sm_90), shortened; the called function's properties
+    # after an entry's own are not the entry's
+    text = """ptxas info    : 178 bytes gmem
+ptxas info    : Compiling entry function 'control_step_kernel_0cb3a6ff_cuda_kernel_backward' for 'sm_90'
+ptxas info    : Function properties for control_step_kernel_0cb3a6ff_cuda_kernel_backward
+    8600 bytes stack frame, 16608 bytes spill stores, 22980 bytes spill loads
+ptxas info    : Used 255 registers, used 0 barriers, 8600 bytes cumulative stack size, 1024 bytes smem
+ptxas info    : Function properties for _Z8callee
+    0 bytes stack frame, 0 bytes spill stores, 0 bytes spill loads
+ptxas info    : Compile time = 26308.906 ms
+ptxas info    : Compiling entry function 'control_step_kernel_0cb3a6ff_cuda_kernel_forward' for 'sm_90'
+ptxas info    : Function properties for control_step_kernel_0cb3a6ff_cuda_kernel_forward
+    1584 bytes stack frame, 2656 bytes spill stores, 2976 bytes spill loads
+ptxas info    : Used 255 registers, used 0 barriers, 1584 bytes cumulative stack size, 1024 bytes smem
+"""
+    rows = _load("kernel_resources").parse_ptxas(text)
+    assert rows == [
+        {"kernel": "control_step_kernel_0cb3a6ff_cuda_kernel_backward", "stack_frame_bytes": 8600,
+         "spill_store_bytes": 16608, "spill_load_bytes": 22980, "registers": 255},
+        {"kernel": "control_step_kernel_0cb3a6ff_cuda_kernel_forward", "stack_frame_bytes": 1584,
+         "spill_store_bytes": 2656, "spill_load_bytes": 2976, "registers": 255},
+    ]
+
+
 def test_gpu_suite_calls_existing_scripts_with_existing_flags():
     """Every ``python benchmarks/X.py`` / ``examples/X.py`` line of gpu_suite.sh names a script that exists
     and flags its ``--help`` lists, and the script (and stage_device.sh) parses (``bash -n``)."""

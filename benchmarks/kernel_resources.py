@@ -1,0 +1,95 @@
+"""Registers and per-thread local memory (stack frame, spills) of the fused solver's CUDA kernels.
+
+    python benchmarks/kernel_resources.py --envs ant humanoid [--fast-math] [--out resources.json]
+
+No GPU needed: Warp's NVRTC writes the generated module's PTX for sm_``--arch``, and the CUDA
+toolkit's ``ptxas -v`` (``--ptxas``, default ``ptxas`` on ``PATH``) reports each kernel's
+registers, stack frame and spill bytes. The fused kernel runs one thread per world, so its stack
+frame times the threads resident on one streaming multiprocessor (the CUDA block size at a few
+worlds) is what must fit in that SM's L1 cache for the spills not to go to L2; this is the number
+that ``FusedArticulatedSim``'s ``block_dim`` trades against (``env_throughput.py --block-dims``).
+
+Warp's NVRTC can be newer than the installed ``ptxas``: the PTX ``.version`` line is then lowered
+to ``--ptx-version`` (ptxas rejects the module if it uses anything newer) and the trailing NUL that
+NVRTC leaves in the file is dropped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+_ENTRY = re.compile(r"Compiling entry function '(\w+)'")
+_PROPS = re.compile(r"Function properties for (\w+)")
+_FRAME = re.compile(r"(\d+) bytes stack frame, (\d+) bytes spill stores, (\d+) bytes spill loads")
+_USED = re.compile(r"Used (\d+) registers")
+
+
+def parse_ptxas(text: str) -> list[dict]:
+    """One dict per entry function of ``ptxas -v`` output: registers, stack frame and spill bytes
+    of the entry function itself (the properties of the functions it calls are skipped)."""
+    rows: list[dict] = []
+    current: dict | None = None
+    props_of = None
+    for line in text.splitlines():
+        if m := _ENTRY.search(line):
+            current = {"kernel": m.group(1)}
+            rows.append(current)
+        elif m := _PROPS.search(line):
+            props_of = m.group(1)
+        elif current is not None and props_of == current["kernel"] and (m := _FRAME.search(line)):
+            current.update(stack_frame_bytes=int(m.group(1)), spill_store_bytes=int(m.group(2)),
+                           spill_load_bytes=int(m.group(3)))
+        elif current is not None and (m := _USED.search(line)):
+            current["registers"] = int(m.group(1))
+            current = None
+    return rows
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", nargs="+", default=["ant", "humanoid"])
+    p.add_argument("--arch", type=int, default=90)
+    p.add_argument("--fast-math", action="store_true", help="the --use_fast_math build (solver_options)")
+    p.add_argument("--ptxas", default="ptxas")
+    p.add_argument("--ptx-version", default="9.0", help="PTX ISA version the installed ptxas accepts")
+    p.add_argument("--out", default=None)
+    args = p.parse_args(argv)
+    cache = tempfile.mkdtemp(prefix="kernel_resources_")
+    os.environ["WARP_CACHE_PATH"] = cache  # read when Warp initialises, below
+    import warp as wp
+
+    from torchrl_shac.envs import make_env
+    from torchrl_shac.envs.fused import kernel_module
+
+    rows = []
+    for name in args.envs:
+        env = make_env(name, num_envs=1, seed=0)
+        module = kernel_module(env.sim.source, cpu=False, fast_math=args.fast_math)
+        t0 = time.perf_counter()
+        wp.compile_aot_module(module, arch=args.arch, use_ptx=True, module_dir=None)
+        compile_s = time.perf_counter() - t0
+        ptx = next(Path(cache).rglob(f"*{module.__name__}*.ptx"))
+        text = ptx.read_bytes().replace(b"\0", b"").decode()
+        text = re.sub(r"^\.version \d+\.\d+", f".version {args.ptx_version}", text, count=1, flags=re.M)
+        fixed = Path(cache) / f"{name}.ptx"
+        fixed.write_text(text)
+        out = subprocess.run([args.ptxas, f"-arch=sm_{args.arch}", "-v", str(fixed), "-o", os.devnull],
+                             capture_output=True, text=True, check=True)
+        for r in parse_ptxas(out.stderr + out.stdout):
+            r.update(env=name, fast_math=args.fast_math, module=module.__name__, nvrtc_s=round(compile_s, 1))
+            rows.append(r)
+            print(json.dumps(r), flush=True)
+    if args.out:
+        Path(args.out).write_text(json.dumps({"arch": args.arch, "rows": rows}, indent=1))
+    return rows
+
+
+if __name__ == "__main__":
+    main()
