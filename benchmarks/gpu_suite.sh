@@ -26,9 +26,10 @@
 #   bash benchmarks/gpu_suite.sh study_rho ant [ROLLOUTS] # issue 6: noise sweep + sharpness of the rho sweep (ALGOS="asam0.25 ..." train)
 # Optional, to skip NVRTC on the device: `python benchmarks/precompile_cuda.py --envs ant humanoid hopper
 # cheetah --cache .warp-cache` here, carry .warp-cache with p1, and `export WARP_CACHE_PATH=$PWD/.warp-cache`.
-# The block-size variants for `blocks` (`precompile_cuda.py --envs ant humanoid --block-dims 16 32 64 --cache
-# .warp-cache-blocks`, ~10 min here, ~18 MB) do not fit beside p1: carry .warp-cache-blocks in a call of
-# their own and `cp -r .warp-cache-blocks/* .warp-cache/` there.
+# The block-size variants for `blocks` (`precompile_cuda.py --envs ant humanoid --block-dims 16 32 64` and
+# `--envs humanoid --block-dims 8`, `--cache .warp-cache-blocks`; ~15 min here, ~19 MB) do not fit beside p1:
+# split them by env (`.warp-cache-blocks-ant`, ~6 MB, `-humanoid`, ~13 MB), carry each beside a later part
+# and `cp -r .warp-cache-blocks-*/* .warp-cache/` there.
 # Results go to $OUT (what the device tool brings back); runs/ is git-ignored, so it survives
 # between calls while the machine is warm and `train` resumes where it stopped. To continue runs in a
 # later session (a fresh machine): unpack the returned ENV_runs.tar.gz in the repo root here (it holds
@@ -52,10 +53,14 @@ case "$what" in
     timeout 240 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
       --repeats 2 --kernel-times --device cuda:0 --out "$OUT/tp_fused.json" 2>&1 | grep -v -i warn | tail -12
     timeout 200 python -m pytest -q -m gpu tests -p no:cacheprovider 2>&1 | tail -3 ;;  # ~2 min on an H200
-  blocks)  # issue 3: the fused kernel's CUDA block size (precompile: precompile_cuda.py --block-dims 16 32 64)
-    timeout 540 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
-      --block-dims 16 32 64 256 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks.json" \
-      2>&1 | grep -v -i warn | tail -36 ;;
+  blocks)  # issues 3-4: the fused kernel's CUDA block size at 64 worlds (0: the default build, 256 threads);
+           # precompile: precompile_cuda.py --envs ant humanoid --block-dims 16 32 64 (and 8 for the Humanoid)
+    timeout 200 python benchmarks/env_throughput.py --envs ant --solvers fused --num-envs 64 ${NUM_ENVS:-} \
+      --block-dims 0 16 32 64 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks_ant.json" \
+      2>&1 | grep -v -i warn | tail -8
+    timeout 300 python benchmarks/env_throughput.py --envs humanoid --solvers fused --num-envs 64 ${NUM_ENVS:-} \
+      --block-dims 0 8 16 32 64 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks_humanoid.json" \
+      2>&1 | grep -v -i warn | tail -9 ;;
   fastmath)  # issue 4: the fused kernel built with --use_fast_math vs the default, 64 worlds (compiles the
               # fast-math modules here: ~1 min Ant, ~3 min Humanoid), then the GPU test that compares the two
     timeout 400 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 --fast-math \
