@@ -91,6 +91,8 @@ def test_resume_after_a_kill_drops_the_csv_rows_of_the_lost_epochs(tmp_path):
         first.train()
     logged = _csv_steps(tmp_path / "b")
     assert len(set(logged["epoch_time_s.csv"])) == 3  # epochs 1-3 were logged before the kill
+    with next((tmp_path / "b").rglob("scalars/loss_actor.csv")).open("a") as f:
+        f.write("51")  # a row the kill cut off mid-write
     resumed = SHACTrainer(_cfg(tmp_path / "b", **kw))
     resumed.train()
     assert resumed.epoch == 4

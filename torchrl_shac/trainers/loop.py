@@ -162,7 +162,8 @@ class TrainingLoop:
     def _drop_logs_after_checkpoint(self) -> int:
         """On resume, remove the CSV logger's rows of steps after the checkpoint's ``env_steps``:
         a run killed between two checkpoints logged epochs that the resumed run repeats, and its
-        CSVs would hold them twice. Other loggers (TensorBoard, wandb) keep what they wrote.
+        CSVs would hold them twice. A row cut off by the kill (no newline, not ``step,value``) goes
+        too. Other loggers (TensorBoard, wandb) keep what they wrote.
 
         Returns:
             The number of rows removed.
@@ -171,10 +172,18 @@ class TrainingLoop:
 
         if not isinstance(self.logger, CSVLogger) or not self.dist.is_main:
             return 0
+
+        def logged_before(line: str) -> bool:
+            fields = line.rstrip("\n").split(",")
+            try:
+                return line.endswith("\n") and len(fields) == 2 and float(fields[0]) <= self.env_steps
+            except ValueError:
+                return False
+
         removed = 0
         for path in (Path(self.logger.experiment.log_dir) / "scalars").glob("*.csv"):
             lines = path.read_text().splitlines(keepends=True)
-            kept = [ln for ln in lines if not ln.strip() or float(ln.split(",", 1)[0]) <= self.env_steps]
+            kept = [ln for ln in lines if logged_before(ln)]
             if len(kept) < len(lines):
                 removed += len(lines) - len(kept)
                 tmp = path.with_suffix(".csv.tmp")
