@@ -136,11 +136,18 @@ case "$what" in
     t0=$(date +%s)
     while [ $(( $(date +%s) - t0 )) -lt "${2:-300}" ] && pgrep -f '^[^ ]*python[0-9.]* examples/train_' > /dev/null; do sleep 10; done
     echo "trainers still running: $(pgrep -f '^[^ ]*python[0-9.]* examples/train_' | wc -l)"
-    for d in runs/*/; do
-      n=$(basename "$d"); e=$(ls "$d"logs/*/scalars/epoch_time_s.csv 2>/dev/null | head -1)
-      r=$(ls "$d"logs/*/scalars/eval_reward.csv 2>/dev/null | head -1)
-      echo "$n: epochs $( [ -n "$e" ] && grep -c . "$e" || echo 0), last eval $( [ -n "$r" ] && tail -1 "$r" | cut -d, -f2 || echo -)$( [ -f "$d"summary.json ] && echo ', finished or stopped (summary.json)')"
-    done
+    # per run: epochs logged, epoch of the last checkpoint (what a lost machine keeps), last evaluation
+    python - <<'PY'
+import glob, os, torch
+for d in sorted(glob.glob("runs/*/")):
+    csv = glob.glob(d + "logs/*/scalars/epoch_time_s.csv")
+    ev = glob.glob(d + "logs/*/scalars/eval_reward.csv")
+    ck = d + "checkpoints/last.pt"
+    ck_epoch = torch.load(ck, map_location="cpu", weights_only=False)["epoch"] if os.path.isfile(ck) else "-"
+    logged = sum(1 for ln in open(csv[0]) if ln.strip()) if csv else 0
+    last = open(ev[0]).read().split()[-1].split(",")[1] if ev and os.path.getsize(ev[0]) else "-"
+    print(f"{os.path.basename(d[:-1])}: epochs logged {logged}, checkpointed {ck_epoch}, last eval {last}")
+PY
     for env in $(ls -d runs/*_s[0-9]* 2>/dev/null | sed 's#runs/##; s#_.*##' | sort -u); do  # checkpoints included
       tar czf "$OUT/${env}_runs.tar.gz" --exclude='*.tmp' runs/${env}_*
     done
