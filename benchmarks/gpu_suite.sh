@@ -55,10 +55,10 @@ case "$what" in
     timeout 200 python -m pytest -q -m gpu tests -p no:cacheprovider 2>&1 | tail -3 ;;  # ~2 min on an H200
   blocks)  # issues 3-4: the fused kernel's CUDA block size at 64 worlds (0: the default build, 256 threads);
            # precompile: precompile_cuda.py --envs ant humanoid --block-dims 16 32 64 (and 8 for the Humanoid)
-    timeout 200 python benchmarks/env_throughput.py --envs ant --solvers fused --num-envs 64 ${NUM_ENVS:-} \
+    timeout 200 python benchmarks/env_throughput.py --envs ant --solvers fused --num-envs 64 \
       --block-dims 0 16 32 64 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks_ant.json" \
       2>&1 | grep -v -i warn | tail -8
-    timeout 300 python benchmarks/env_throughput.py --envs humanoid --solvers fused --num-envs 64 ${NUM_ENVS:-} \
+    timeout 300 python benchmarks/env_throughput.py --envs humanoid --solvers fused --num-envs 64 \
       --block-dims 0 8 16 32 64 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks_humanoid.json" \
       2>&1 | grep -v -i warn | tail -9 ;;
   fastmath)  # issue 4: the fused kernel built with --use_fast_math vs the default, 64 worlds (compiles the

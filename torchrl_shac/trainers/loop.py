@@ -159,19 +159,15 @@ class TrainingLoop:
             torch.distributed.broadcast(flag, src=0)
         return bool(flag.item())
 
-    def _drop_logs_after_checkpoint(self) -> int:
+    def _drop_logs_after_checkpoint(self) -> None:
         """On resume, remove the CSV logger's rows of steps after the checkpoint's ``env_steps``:
         a run killed between two checkpoints logged epochs that the resumed run repeats, and its
         CSVs would hold them twice. A row cut off by the kill (no newline, not ``step,value``) goes
-        too. Other loggers (TensorBoard, wandb) keep what they wrote.
-
-        Returns:
-            The number of rows removed.
-        """
+        too. Other loggers (TensorBoard, wandb) keep what they wrote."""
         from torchrl.record.loggers.csv import CSVLogger
 
         if not isinstance(self.logger, CSVLogger) or not self.dist.is_main:
-            return 0
+            return
 
         def logged_before(line: str) -> bool:
             fields = line.rstrip("\n").split(",")
@@ -180,16 +176,13 @@ class TrainingLoop:
             except ValueError:
                 return False
 
-        removed = 0
         for path in (Path(self.logger.experiment.log_dir) / "scalars").glob("*.csv"):
             lines = path.read_text().splitlines(keepends=True)
             kept = [ln for ln in lines if logged_before(ln)]
             if len(kept) < len(lines):
-                removed += len(lines) - len(kept)
                 tmp = path.with_suffix(".csv.tmp")
                 tmp.write_text("".join(kept))
                 os.replace(tmp, path)
-        return removed
 
     def _progress_desc(self) -> str:
         return f"{self.config.env} {self.algorithm}"
