@@ -53,14 +53,17 @@ case "$what" in
     timeout 240 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 1024 4096 \
       --repeats 2 --kernel-times --device cuda:0 --out "$OUT/tp_fused.json" 2>&1 | grep -v -i warn | tail -12
     timeout 200 python -m pytest -q -m gpu tests -p no:cacheprovider 2>&1 | tail -3 ;;  # ~2 min on an H200
-  blocks)  # issues 3-4: the fused kernel's CUDA block size at 64 worlds (0: the default build, 256 threads);
-           # precompile: precompile_cuda.py --envs ant humanoid --block-dims 16 32 64 (and 8 for the Humanoid)
+  blocks)  # issues 3-4: the fused kernel's CUDA block size at 64 worlds (0: the default build, 256 threads),
+           # BLOCKS_ANT / BLOCKS_HUMANOID pick the sizes; precompile them (NVRTC, ~1 min Ant, ~3 min Humanoid
+           # each; in parallel): precompile_cuda.py --envs ant humanoid --block-dims B; then the GPU test that
+           # a block size leaves rewards and gradients bit-identical (TESTS=0: not the test)
     timeout 200 python benchmarks/env_throughput.py --envs ant --solvers fused --num-envs 64 \
-      --block-dims 0 16 32 64 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks_ant.json" \
-      2>&1 | grep -v -i warn | tail -8
+      --block-dims ${BLOCKS_ANT:-0 16 32 64} --raw-only --kernel-times --repeats 2 --device cuda:0 \
+      --out "$OUT/tp_blocks_ant.json" 2>&1 | grep -v -i warn | tail -10
     timeout 300 python benchmarks/env_throughput.py --envs humanoid --solvers fused --num-envs 64 \
-      --block-dims 0 8 16 32 64 --raw-only --kernel-times --repeats 2 --device cuda:0 --out "$OUT/tp_blocks_humanoid.json" \
-      2>&1 | grep -v -i warn | tail -9 ;;
+      --block-dims ${BLOCKS_HUMANOID:-0 8 16 32 64} --raw-only --kernel-times --repeats 2 --device cuda:0 \
+      --out "$OUT/tp_blocks_humanoid.json" 2>&1 | grep -v -i warn | tail -10
+    [ "${TESTS:-1}" = 0 ] || timeout 100 python -m pytest -q -m gpu tests/test_gpu.py -k block_dim -p no:cacheprovider -rf 2>&1 | tail -5 ;;
   fastmath)  # issue 4: the fused kernel built with --use_fast_math vs the default, 64 worlds (compiles the
               # fast-math modules here: ~1 min Ant, ~3 min Humanoid), then the GPU test that compares the two
     timeout 400 python benchmarks/env_throughput.py --envs ant humanoid --solvers fused --num-envs 64 256 --fast-math \

@@ -50,6 +50,20 @@ def test_fast_math_kernel_matches_the_default_kernel(name):
     torch.testing.assert_close(g_fm, g, rtol=2e-2, atol=1e-3 * g.abs().max().item() + 1e-5)
 
 
+@pytest.mark.parametrize(("name", "block_dim"), [("ant", 16), ("humanoid", 8)])
+def test_block_dim_does_not_change_the_results(name, block_dim):
+    # solver_options={"block_dim": B}: one thread per world either way, only how the worlds are grouped
+    # into blocks (and so spread over the SMs) changes; the arithmetic is the same instruction for
+    # instruction, so rewards and gradients are bit-identical (a run may resume with another block size)
+    start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
+    env_b = make_env(name, num_envs=4, device="cuda:0", seed=0, solver_options={"block_dim": block_dim})
+    env_default = make_env(name, num_envs=4, device="cuda:0", seed=0)
+    assert env_b.sim._module is not env_default.sim._module  # a module of its own
+    r_b, g_b = _reward_and_action_gradient(env_b, start)
+    r, g = _reward_and_action_gradient(env_default, start)
+    assert torch.equal(r_b, r) and torch.equal(g_b, g)
+
+
 @pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant", "humanoid"] if n in list_envs()])
 def test_cuda_specs(name):
     check_env_specs(make_env(name, num_envs=8, device="cuda:0", seed=0))
