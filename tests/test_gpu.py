@@ -36,16 +36,21 @@ def test_cuda_matches_cpu_forward_and_gradient(name):
     torch.testing.assert_close(g_gpu, g_cpu, rtol=2e-2, atol=1e-3 * g_cpu.abs().max().item() + 1e-5)
 
 
+def _variant_and_default(name, **solver_options):
+    """``_reward_and_action_gradient`` of a fused-kernel build with ``solver_options`` and of the
+    default build, from the same start: ``(reward, gradient, default reward, default gradient)``."""
+    start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
+    env_variant = make_env(name, num_envs=4, device="cuda:0", seed=0, solver_options=solver_options)
+    env_default = make_env(name, num_envs=4, device="cuda:0", seed=0)
+    assert env_variant.sim._module is not env_default.sim._module  # a module of its own
+    return *_reward_and_action_gradient(env_variant, start), *_reward_and_action_gradient(env_default, start)
+
+
 @pytest.mark.parametrize("name", ["ant", "humanoid"])
 def test_fast_math_kernel_matches_the_default_kernel(name):
     # solver_options={"fast_math": True}: approximate division, sqrt and transcendentals in the fused
     # kernel; over a few steps the reward and its gradient stay within float32 approximation error
-    start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
-    env_fm = make_env(name, num_envs=4, device="cuda:0", seed=0, solver_options={"fast_math": True})
-    env_default = make_env(name, num_envs=4, device="cuda:0", seed=0)
-    assert env_fm.sim._module is not env_default.sim._module  # a module of its own
-    r_fm, g_fm = _reward_and_action_gradient(env_fm, start)
-    r, g = _reward_and_action_gradient(env_default, start)
+    r_fm, g_fm, r, g = _variant_and_default(name, fast_math=True)
     torch.testing.assert_close(r_fm, r, rtol=1e-3, atol=1e-3)
     torch.testing.assert_close(g_fm, g, rtol=2e-2, atol=1e-3 * g.abs().max().item() + 1e-5)
 
@@ -55,12 +60,7 @@ def test_block_dim_does_not_change_the_results(name, block_dim):
     # solver_options={"block_dim": B}: one thread per world either way, only how the worlds are grouped
     # into blocks (and so spread over the SMs) changes; the arithmetic is the same instruction for
     # instruction, so rewards and gradients are bit-identical (a run may resume with another block size)
-    start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
-    env_b = make_env(name, num_envs=4, device="cuda:0", seed=0, solver_options={"block_dim": block_dim})
-    env_default = make_env(name, num_envs=4, device="cuda:0", seed=0)
-    assert env_b.sim._module is not env_default.sim._module  # a module of its own
-    r_b, g_b = _reward_and_action_gradient(env_b, start)
-    r, g = _reward_and_action_gradient(env_default, start)
+    r_b, g_b, r, g = _variant_and_default(name, block_dim=block_dim)
     assert torch.equal(r_b, r) and torch.equal(g_b, g)
 
 
