@@ -58,8 +58,8 @@ def test_fast_math_kernel_matches_the_default_kernel(name):
 @pytest.mark.parametrize(("name", "block_dim"), [("ant", 16), ("humanoid", 8)])
 def test_block_dim_does_not_change_the_results(name, block_dim):
     # solver_options={"block_dim": B}: one thread per world either way, only how the worlds are grouped
-    # into blocks (and so spread over the SMs) changes; the arithmetic is the same instruction for
-    # instruction, so rewards and gradients are bit-identical (a run may resume with another block size)
+    # into blocks (and so spread over the SMs) changes; the generated source differs only in the block
+    # size, so rewards and gradients must be bit-identical (then a run may resume with another size)
     r_b, g_b, r, g = _variant_and_default(name, block_dim=block_dim)
     assert torch.equal(r_b, r) and torch.equal(g_b, g)
 
