@@ -218,3 +218,43 @@ def test_plot_noise_curves_script(tmp_path):
 
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
+
+
+def test_degradation_takes_the_noise_levels_by_value():
+    """``noise_max`` compares the largest noise with the smallest, whatever their order."""
+    from torchrl_shac.evaluation import degradation
+
+    results = {"env": "cartpole_swingup", "noise_levels": [0.5, 0.0, 0.25], "friction": [], "ke": [], "kd": [],
+               "algorithms": {"A": {"noise": {"mean": [100.0, 200.0, 150.0]}}}}
+    assert degradation(results)["A"] == pytest.approx({"noise_max": -0.5})
+
+
+def test_robustness_study_checks_its_arguments_before_any_sweep(tmp_path):
+    """Bad arguments fail at once, naming the argument, not after the sweeps (no checkpoint is read)."""
+    ok = {"SHAC": [tmp_path / "never_loaded.pt"]}
+    cases = [({"SHAC": []}, {}, r"policies\['SHAC'\] must be a non-empty list"),
+             (ok, {"friction": [0.0, 0.5]}, "friction values must be finite and > 0"),
+             (ok, {"contact_factors": [-1.0, 1.0]}, "contact_factors values"),
+             (ok, {"noise_levels": [0.0, 1.5]}, r"noise_levels must be .* in \[0, 1\]"),
+             (ok, {"rollouts": 0}, "rollouts must be a positive int")]
+    for policies, kw, match in cases:
+        with pytest.raises(ValueError, match=match):
+            robustness_study("cartpole_swingup", policies, tmp_path / "study", progress_bar=False, **kw)
+    assert not (tmp_path / "study").exists()
+
+
+def test_cli_collects_the_paths_of_a_repeated_label(monkeypatch, tmp_path):
+    import torchrl_shac.evaluation.__main__ as cli
+
+    seen = {}
+    monkeypatch.setattr(cli, "robustness_study", lambda env, policies, out, **kw: seen.update(policies))
+    cli_main(["--env", "cartpole_swingup", "--policy", "SHAC=s0.pt", "--policy", "SHAC=s1.pt,s2.pt",
+              "--policy", "PPO=p0.pt", "--out", str(tmp_path)])
+    assert seen == {"SHAC": ["s0.pt", "s1.pt", "s2.pt"], "PPO": ["p0.pt"]}
+    with pytest.raises(SystemExit):
+        cli_main(["--env", "cartpole_swingup", "--policy", "SHAC=", "--out", str(tmp_path)])
+
+
+def test_sharpness_rejects_a_nan_radius():
+    with pytest.raises(ValueError, match="rho must be a finite float >= 0"):
+        policy_sharpness("cartpole_swingup", None, rho=float("nan"))

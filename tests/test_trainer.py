@@ -100,6 +100,63 @@ def test_resume_after_a_kill_drops_the_csv_rows_of_the_lost_epochs(tmp_path):
     assert after == full and len(after["epoch_time_s.csv"]) == 4
 
 
+def test_a_fresh_start_drops_the_csv_rows_of_an_earlier_run(tmp_path):
+    """A run killed before its first checkpoint, rerun, starts afresh: its CSVs hold each step once."""
+    kw = dict(logger="csv", checkpoint_interval=10, epochs=2)
+    SHACTrainer(_cfg(tmp_path, **kw)).train()
+    (tmp_path / "run" / "checkpoints" / "last.pt").unlink()  # as if killed before the checkpoint
+    SHACTrainer(_cfg(tmp_path, **kw)).train()
+    steps = _csv_steps(tmp_path)["epoch_time_s.csv"]
+    assert steps == sorted(set(steps)) and len(steps) == 2, steps
+
+
+def test_resume_refuses_a_checkpoint_of_another_run(tmp_path):
+    """Another seed (or env, or size) into the same out_dir does not silently continue the first run."""
+    SHACTrainer(_cfg(tmp_path, epochs=2, checkpoint_interval=2)).train()
+    with pytest.raises(ValueError, match=r"another run: its seed is 0, this run's is 1.*--out-dir.*--resume false"):
+        SHACTrainer(_cfg(tmp_path, epochs=2, seed=1)).train()
+    with pytest.raises(ValueError, match="actor_hidden"):
+        SHACTrainer(_cfg(tmp_path, epochs=2, actor_hidden=(16,))).train()
+    fresh = SHACTrainer(_cfg(tmp_path, epochs=2, seed=1, resume=False)).train()
+    assert fresh["seed"] == 1 and fresh["epochs"] == 2
+    resumed = SHACTrainer(_cfg(tmp_path, epochs=3, seed=1, eval_interval=5)).train()  # other epochs: resumes
+    assert resumed["epochs"] == 3 and resumed["initial_eval_reward"] == fresh["initial_eval_reward"]
+
+
+def test_keyboard_interrupt_mid_epoch_keeps_the_last_checkpoint(tmp_path):
+    """Ctrl-C in the middle of an epoch (here in the critic fit, after the actor's step) does not
+    overwrite the last checkpoint with a half-done epoch: the resumed run equals an uninterrupted one."""
+    full = SHACTrainer(_cfg(tmp_path / "a", checkpoint_interval=2))
+    full.train()
+    first = SHACTrainer(_cfg(tmp_path / "b", checkpoint_interval=2))
+    fit = first._fit_critic
+
+    def interrupted(data):
+        if first.epoch == 2:
+            raise KeyboardInterrupt
+        return fit(data)
+
+    first._fit_critic = interrupted
+    with pytest.raises(KeyboardInterrupt):
+        first.train()
+    ckpt = torch.load(tmp_path / "b" / "run" / "checkpoints" / "last.pt", weights_only=False)
+    assert ckpt["epoch"] == 2
+    resumed = SHACTrainer(_cfg(tmp_path / "b", checkpoint_interval=2))
+    resumed.train()
+    assert resumed.epoch == 4 and torch.equal(_actor_vector(resumed), _actor_vector(full))
+
+
+def test_nonfinite_reset_count_survives_a_resume(tmp_path):
+    first = SHACTrainer(_cfg(tmp_path, epochs=1))
+    first.train()
+    # as if three worlds had been reset for a non-finite state
+    getattr(first.env, "base_env", first.env)._nonfinite_resets.fill_(3)
+    first.save()
+    resumed = SHACTrainer(_cfg(tmp_path, epochs=2))
+    summary = resumed.train()
+    assert resumed.nonfinite_resets == 3 and summary["nonfinite_resets"] == 3
+
+
 def test_resume_of_a_checkpoint_from_another_device_type(tmp_path):
     """A GPU run's checkpoint resumes on the CPU: the env generator's CUDA state (a seed and an
     offset) cannot be loaded into a CPU generator, so it is re-seeded from it, with a warning, and
@@ -209,6 +266,17 @@ def test_config_cli_and_validation(tmp_path):
         SHACConfig(optimizer="lbfgs")
     with pytest.raises(ValueError, match="num_envs"):
         SHACConfig(num_envs=0)
+    with pytest.raises(ValueError, match="rho must be a finite float >= 0"):
+        SHACConfig(rho=math.nan)
+    with pytest.raises(ValueError, match="min_lr=0.1 is above actor_lr"):
+        SHACConfig(min_lr=0.1)
+    SHACConfig(min_lr=0.1, lr_schedule="constant")  # no decay: min_lr is not used
+
+
+def test_config_cli_names_the_expected_type(capsys):
+    with pytest.raises(SystemExit):
+        config_from_args(["--rho", "big"])
+    assert "invalid float value: 'big'" in capsys.readouterr().err
 
 
 def test_config_cli_help_prints_every_field(capsys):

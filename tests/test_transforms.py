@@ -450,6 +450,11 @@ class TestPhysicsVariation:
         with pytest.raises(ValueError, match="repeats=3"):
             check_env_specs(env)
 
+    def test_grid_axis_must_be_one_dimensional(self):
+        with pytest.raises(ValueError, match=r"grid\['gravity'\] must be a 1-D axis.*shape \(2, 2\)"):
+            PhysicsVariation.grid(gravity=torch.ones(2, 2))
+        assert PhysicsVariation.grid(gravity=torch.tensor([1.0, 2.0])).grid_shape == (2,)
+
     def test_random_ranges(self):
         t = PhysicsVariation.random(gravity=(2.0, 4.0), pole_mass=(0.1, 100.0), log_uniform=["pole_mass"], seed=0)
         env = TransformedEnv(_cartpole(64), t)

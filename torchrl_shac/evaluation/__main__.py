@@ -29,7 +29,8 @@ def main(argv: list[str] | None = None) -> dict:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", help="registered env name")
     p.add_argument("--policy", action="append", metavar="LABEL=PATH[,PATH...]",
-                   help="an algorithm label and its checkpoints (one per seed); repeat for each algorithm")
+                   help="an algorithm label and its checkpoints (one per seed); repeat for each algorithm "
+                        "(a label given twice collects the paths of both)")
     p.add_argument("--out", help="output directory")
     p.add_argument("--replot", metavar="DIR", help="only redraw the figures and report of DIR/results.json")
     p.add_argument("--rollouts", type=int, default=100, help="episodes per point and policy (default 100)")
@@ -53,7 +54,11 @@ def main(argv: list[str] | None = None) -> dict:
         if "=" not in spec:
             p.error(f"--policy {spec!r}: expected LABEL=PATH[,PATH...], e.g. SHAC=runs/shac/checkpoints/best_policy.pt")
         label, paths = spec.split("=", 1)
-        policies[label] = [x for x in paths.split(",") if x]
+        paths = [x for x in paths.split(",") if x]
+        if not label or not paths:
+            p.error(f"--policy {spec!r}: needs a label and at least one path, "
+                    "e.g. SHAC=runs/shac/checkpoints/best_policy.pt")
+        policies.setdefault(label, []).extend(paths)  # one --policy per seed under the same label adds up
     if args.rollouts < 1:
         p.error("--rollouts must be >= 1")
     return robustness_study(

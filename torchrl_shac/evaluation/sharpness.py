@@ -15,6 +15,7 @@ initial-state noise. The neighbourhood is ASAM's: ``||T^{-1} eps||_2 <= rho`` wi
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -79,8 +80,9 @@ def policy_sharpness(
         >>> sorted(out)
         ['adaptive', 'adversarial_increase', 'base_loss', 'random_mean_increase', 'random_worst_increase', 'rho']
     """
-    if rho < 0 or eta < 0:
-        raise ValueError(f"rho and eta must be >= 0, got rho={rho}, eta={eta}.")
+    for name, v in (("rho", rho), ("eta", eta)):
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be a finite float >= 0, got {v!r}.")
     env = make_env(env_name, num_envs=num_envs, device=device, seed=seed, **(env_kwargs or {}))
     policy = policy.to(env.device)
     params = [p for p in policy.actor.parameters()]

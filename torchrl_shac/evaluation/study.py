@@ -68,6 +68,7 @@ def robustness_study(
     Returns:
         The results dict (also in ``out_dir/results.json``).
     """
+    _check_study_args(policies, rollouts, noise_levels, friction, contact_factors)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     nominal = get_env_class(env_name)(num_envs=1, device="cpu", requires_grad=False,
@@ -125,6 +126,7 @@ def robustness_study(
             entry["sharpness"] = {k: sum(d[k] for d in r["sharpness"]) / len(r["sharpness"]) for k in keys}
             entry["sharpness"]["per_policy"] = r["sharpness"]
         results["algorithms"][algo] = entry
+    (out / "results.json").write_text(json.dumps(results, indent=2))  # the sweeps are safe before what follows
     for algo, d in degradation(results).items():
         results["algorithms"][algo]["degradation"] = d
     (out / "results.json").write_text(json.dumps(results, indent=2))
@@ -133,6 +135,31 @@ def robustness_study(
         _write_csv(out / f"{env_name}_friction.csv", "contact_mu", friction, friction_curves)
     write_figures_and_report(out)
     return results
+
+
+def _check_study_args(policies, rollouts, noise_levels, friction, contact_factors) -> None:
+    """Raise ``ValueError`` naming the first bad argument of :func:`robustness_study`, before any
+    sweep runs."""
+    if not policies:
+        raise ValueError("policies is empty; give {label: [checkpoint, ...]}, e.g. {'SHAC': ['best_policy.pt']}.")
+    for label, paths in policies.items():
+        if isinstance(paths, (str, Path)) or not list(paths):
+            raise ValueError(f"policies[{label!r}] must be a non-empty list of checkpoint paths (one per seed), "
+                             f"got {paths!r}.")
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+        raise ValueError(f"rollouts must be a positive int, got {rollouts!r}.")
+    if not noise_levels or not all(0.0 <= float(x) <= 1.0 for x in noise_levels):
+        raise ValueError(f"noise_levels must be a non-empty list of strengths in [0, 1], got {noise_levels!r}.")
+    for name, values in (("friction", friction), ("contact_factors", contact_factors)):
+        if values and not all(math.isfinite(float(x)) and float(x) > 0 for x in values):
+            raise ValueError(f"{name} values must be finite and > 0 (compared on a log scale with the nominal "
+                             f"value), got {list(values)!r}.")
+
+
+def _noise_ends(levels: Sequence[float]) -> tuple[int, int]:
+    """Indices of the smallest and the largest action-noise strength of a study."""
+    order = sorted(range(len(levels)), key=lambda i: levels[i])
+    return order[0], order[-1]
 
 
 def _nearest(values: Sequence[float], target: float) -> int:
@@ -157,8 +184,9 @@ def _nominal_cell(results: Mapping[str, Any], nominal: Mapping[str, float]) -> t
 def degradation(results: Mapping[str, Any]) -> dict[str, dict[str, float]]:
     """How much each algorithm loses away from the nominal conditions, relative to its own nominal
     reward (so algorithms at different reward levels compare): ``noise_max`` (the largest action
-    noise vs none), ``friction_worst`` (the worst friction vs the nominal one), ``contact_mean`` and
-    ``contact_worst`` (the (ke, kd) grid's mean and worst cell vs the nominal cell). Each is
+    noise vs the smallest, none by default), ``friction_worst`` (the worst friction vs the nominal
+    one), ``contact_mean`` and ``contact_worst`` (the (ke, kd) grid's mean and worst cell vs the
+    nominal cell). Each is
     ``reward / nominal reward - 1``; keys are missing where the study did not run that sweep.
 
     Examples:
@@ -174,8 +202,10 @@ def degradation(results: Mapping[str, Any]) -> dict[str, dict[str, float]]:
     for algo, e in results["algorithms"].items():
         d: dict[str, float] = {}
         noise = e["noise"]["mean"]
-        if noise and noise[0]:
-            d["noise_max"] = noise[-1] / noise[0] - 1.0
+        if len(noise) > 1:
+            lo, hi = _noise_ends(results["noise_levels"])
+            if noise[lo]:
+                d["noise_max"] = noise[hi] / noise[lo] - 1.0
         if "friction" in e and results.get("friction") and "contact_mu" in nominal:
             f = e["friction"]["mean"]
             ref = f[_nearest(results["friction"], nominal["contact_mu"])]
@@ -272,7 +302,9 @@ def _report(results: dict[str, Any], figures: Mapping[str, Path]) -> str:
         if "contact_relative" in figures:
             lines += ["", f"![contact, relative]({Path(figures['contact_relative']).name})"]
     deg = degradation(results)
-    names = {"noise_max": f"λ={results['noise_levels'][-1]:g} vs λ=0", "friction_worst": "worst μ vs nominal",
+    lo, hi = _noise_ends(results["noise_levels"])
+    levels = results["noise_levels"]
+    names = {"noise_max": f"λ={levels[hi]:g} vs λ={levels[lo]:g}", "friction_worst": "worst μ vs nominal",
              "contact_mean": "(ke, kd) grid mean vs nominal", "contact_worst": "worst (ke, kd) vs nominal"}
     cols = [k for k in names if any(k in d for d in deg.values())]
     if cols:

@@ -110,7 +110,7 @@ def physics_sweep(
     base = make_env(env_name, num_envs=points * rollouts, device=device, seed=seed, requires_grad=False,
                     **(env_kwargs or {}))
     transforms = [PhysicsVariation.grid(repeats=rollouts, **{k: list(v) for k, v in grid.items()})]
-    if noise_strength:
+    if torch.is_tensor(noise_strength) or noise_strength != 0:
         transforms.append(NoisyActionTransform(noise_strength, seed=seed + 1))
     env = TransformedEnv(base, Compose(*transforms))
     return _returns(env, policy, rollouts, points, max_steps).reshape(*shape, rollouts)

@@ -21,8 +21,8 @@ class RunConfig:
     device: str = "cpu"
     """``cpu`` or ``cuda:N``."""
     eval_interval: int = 50
-    """Run deterministic evaluation episodes every this many epochs (0 disables; the first and last
-    epochs are always evaluated)."""
+    """Run deterministic evaluation episodes every this many epochs (0 disables; an evaluation before
+    the first epoch and one after the last always run)."""
     eval_envs: int = 16
     """Worlds (= episodes) per evaluation."""
     checkpoint_interval: int = 50
@@ -38,10 +38,13 @@ class RunConfig:
     resume: bool = True
     """Resume from ``out_dir/checkpoints/last.pt`` if it exists."""
     time_limit_s: float | None = None
-    """Stop (evaluate, checkpoint, write the summary) once the training wall clock passes this many
-    seconds; rerunning the same command resumes. ``None``: no limit. The clock counts the training
-    epochs only: start-up and evaluations come on top, so under an outer limit (a job scheduler,
-    ``timeout``) leave room for them — or rely on ``SIGTERM``, on which a trainer stops the same way."""
+    """Stop (evaluate, checkpoint, write the summary) once the run's training wall clock passes this
+    many seconds. ``None``: no limit. The clock is the run's total over all its resumes (what
+    ``summary.json`` reports as ``wall_clock_s``), so a run that stopped at its limit continues when
+    rerun with a larger one (rerun with the same limit, it trains one more epoch and stops). It
+    counts the training epochs only: start-up and evaluations come on top, so under an outer limit
+    (a job scheduler, ``timeout``) leave room for them — or rely on ``SIGTERM``, on which a trainer
+    stops the same way."""
     progress_bar: bool = True
     """Show a tqdm progress bar with reward and env-steps/s."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -90,9 +93,11 @@ class SHACConfig(RunConfig):
     critic_lr: float = 1e-3
     """Initial critic learning rate."""
     lr_schedule: Literal["linear", "constant"] = "linear"
-    """``linear``: decay from the initial rate to ``min_lr`` at the last epoch (DiffRL)."""
+    """``linear``: decay from the initial rate towards ``min_lr``, as DiffRL does: epoch ``e`` (from 0)
+    uses ``lr + (min_lr - lr) * e / epochs``, so the last epoch's rate is one step short of
+    ``min_lr``."""
     min_lr: float = 1e-5
-    """Final learning rate of the linear schedule."""
+    """The rate the linear schedule decays towards (at most ``actor_lr`` and ``critic_lr``)."""
     betas: tuple[float, float] = (0.7, 0.95)
     """Adam betas of both optimisers (DiffRL)."""
     gamma: float = 0.99
@@ -175,8 +180,15 @@ class SHACConfig(RunConfig):
             v = getattr(self, name)
             if not (lo <= v <= hi):
                 raise ValueError(f"{name} must be in [{lo}, {hi}], got {v!r}.")
-        if self.rho < 0 or self.eta < 0:
-            raise ValueError(f"rho and eta must be >= 0, got rho={self.rho}, eta={self.eta}.")
+        for name in ["rho", "eta"]:
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite float >= 0, got {v!r}.")
+        if self.lr_schedule == "linear":
+            for name in ["actor_lr", "critic_lr"]:
+                if self.min_lr > getattr(self, name):
+                    raise ValueError(f"min_lr={self.min_lr} is above {name}={getattr(self, name)}: the linear "
+                                     f"schedule decays towards min_lr; lower min_lr or use lr_schedule='constant'.")
         if self.grad_norm is not None and not self.grad_norm > 0:
             raise ValueError(f"grad_norm must be > 0 or None (no clipping), got {self.grad_norm!r}.")
         choices = {"optimizer": ("adam", "sam", "asam", "looksam"), "lr_schedule": ("linear", "constant")}
@@ -225,6 +237,17 @@ def _parse_value(text: str, default: Any) -> Any:
     return type(default)(text)
 
 
+def _field_parser(default: Any):
+    """The argparse ``type`` of a field: parses like its default, and is named after the default's
+    type so that argparse's error reads e.g. ``invalid float value: 'x'``."""
+
+    def parse(text: str) -> Any:
+        return _parse_value(text, default)
+
+    parse.__name__ = "boolean" if isinstance(default, bool) else type(default).__name__
+    return parse
+
+
 def config_from_args(
     argv: list[str] | None = None,
     *,
@@ -268,7 +291,7 @@ def config_from_args(
             "--" + f.name.replace("_", "-"),
             dest=f.name,
             default=default,
-            type=lambda s, d=default: _parse_value(s, d),
+            type=_field_parser(default),
             help=f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%"),  # argparse formats help
         )
     ns = parser.parse_args(argv)

@@ -6,9 +6,14 @@ subclasses :class:`TrainingLoop` and provides ``train_epoch()``, ``evaluate()``,
 periodic evaluation, logging, checkpoints, the wall-clock budget, the progress bar and
 ``summary.json``. A ``SIGTERM`` (what ``timeout``, Slurm and most job schedulers send) ends the run
 like the wall-clock budget does: the current epoch finishes, then an evaluation, a checkpoint and
-the summary are written, and rerunning the command resumes. A run killed without that chance
-(``SIGKILL``, a lost machine) resumes from its last checkpoint; the CSV logs' rows of the epochs
-after it are dropped on resume, since those epochs run again.
+the summary are written, and rerunning the command resumes. A ``KeyboardInterrupt`` (Ctrl-C)
+checkpoints only between epochs: one in the middle of an epoch keeps the last checkpoint, which a
+half-done epoch would not resume exactly. A run killed without that chance (``SIGKILL``, a lost
+machine) resumes from its last checkpoint; the CSV logs' rows of the epochs after it are dropped on
+resume, since those epochs run again (and a run that starts afresh in a directory with logs drops
+all their rows). A checkpoint is resumed only by the run that wrote it: one whose run-defining
+config fields (:attr:`TrainingLoop.run_fields`: env, seed, sizes, algorithm) differ raises a
+``ValueError`` instead of continuing another run's training.
 """
 
 from __future__ import annotations
@@ -104,6 +109,8 @@ class TrainingLoop:
     """
 
     algorithm: str = ""
+    #: config fields that define a run: a checkpoint written with other values is not resumed
+    run_fields: tuple[str, ...] = ("env", "seed")
     #: metrics copied into the in-memory / checkpointed ``history``
     history_keys: tuple[str, ...] = ("train_episode_reward", "eval_reward")
     dist: DistributedContext = DistributedContext()
@@ -117,16 +124,45 @@ class TrainingLoop:
         self.last_eval_reward: float | None = None
         self.skipped_updates = 0
         self.history: list[dict[str, float]] = []
+        self._nonfinite_resets_before = 0  # the env's non-finite resets before the last resume
+        self._mid_epoch = False
 
     _COUNTERS = ("epoch", "env_steps", "wall_clock", "best_eval_reward", "initial_eval_reward",
                  "last_eval_reward", "skipped_updates", "history")
 
     def _counters_state(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self._COUNTERS}
+        return {**{k: getattr(self, k) for k in self._COUNTERS}, "nonfinite_resets": self.nonfinite_resets}
 
     def _load_counters(self, state: dict[str, Any]) -> None:
         for k in self._COUNTERS:
             setattr(self, k, state[k])
+        self._nonfinite_resets_before = int(state.get("nonfinite_resets", 0)) - self._env_nonfinite_resets()
+
+    def _env_nonfinite_resets(self) -> int:
+        base_env = getattr(self.env, "base_env", self.env)
+        return int(getattr(base_env, "num_nonfinite_resets", 0))
+
+    @property
+    def nonfinite_resets(self) -> int:
+        """Worlds reset for a non-finite state over the whole run, resumes included."""
+        return self._nonfinite_resets_before + self._env_nonfinite_resets()
+
+    def _check_resumable(self, state: dict[str, Any]) -> None:
+        """Raise ``ValueError`` if the checkpoint ``state`` was written by a run whose
+        :attr:`run_fields` differ from this one's (e.g. another seed into the same ``out_dir``)."""
+        saved = state.get("config") or {}
+        mine = self.config.to_dict()
+
+        def norm(v: Any) -> Any:
+            return [norm(x) for x in v] if isinstance(v, (list, tuple)) else v
+
+        for name in self.run_fields:
+            if name in saved and name in mine and norm(saved[name]) != norm(mine[name]):
+                raise ValueError(
+                    f"{self.checkpoint_path} belongs to another run: its {name} is {saved[name]!r}, this "
+                    f"run's is {mine[name]!r}. Give this run its own out_dir (--out-dir), or pass "
+                    f"resume=False (--resume false) to start over in this one."
+                )
 
     @property
     def checkpoint_path(self) -> Path:
@@ -188,8 +224,9 @@ class TrainingLoop:
         return f"{self.config.env} {self.algorithm}"
 
     def _can_save_on_interrupt(self) -> bool:
-        """Whether a KeyboardInterrupt may checkpoint (a collective save could hang one rank)."""
-        return not self.dist.enabled
+        """Whether a KeyboardInterrupt may checkpoint: only between epochs (a half-done epoch would
+        not resume exactly) and not under torchrun (a collective save could hang one rank)."""
+        return not self.dist.enabled and not self._mid_epoch
 
     @contextlib.contextmanager
     def _stop_on_sigterm(self):
@@ -216,8 +253,10 @@ class TrainingLoop:
     def _train(self) -> dict[str, Any]:
         cfg = self.config
         if cfg.resume and self.checkpoint_path.is_file():
-            self.load_state_dict(load_checkpoint(self.checkpoint_path, map_location=self.device))
-            self._drop_logs_after_checkpoint()
+            state = load_checkpoint(self.checkpoint_path, map_location=self.device)
+            self._check_resumable(state)
+            self.load_state_dict(state)
+        self._drop_logs_after_checkpoint()  # a fresh start (env_steps 0) drops every row of an earlier run
         if self.initial_eval_reward is None:
             self.initial_eval_reward = self.last_eval_reward = self.evaluate()
             self._save_best(self.initial_eval_reward)
@@ -228,7 +267,9 @@ class TrainingLoop:
             bar = tqdm(total=cfg.epochs, initial=self.epoch, desc=self._progress_desc(), dynamic_ncols=True)
         try:
             while self.epoch < cfg.epochs:
+                self._mid_epoch = True
                 metrics = self.train_epoch()
+                self._mid_epoch = False
                 out_of_time = self._out_of_time()
                 last = self.epoch == cfg.epochs or out_of_time
                 if last or (cfg.eval_interval and self.epoch % cfg.eval_interval == 0):
@@ -265,7 +306,6 @@ class TrainingLoop:
 
     def write_summary(self) -> dict[str, Any]:
         """``out_dir/summary.json``: rewards, env steps, wall clock and the config (rank 0 writes)."""
-        base_env = getattr(self.env, "base_env", self.env)
         summary = {
             "env": self.config.env,
             "algorithm": self.algorithm,
@@ -280,7 +320,7 @@ class TrainingLoop:
             "best_eval_reward": self.best_eval_reward,
             "train_episode_reward": self.episodes.mean,
             "skipped_updates": self.skipped_updates,
-            "nonfinite_resets": getattr(base_env, "num_nonfinite_resets", 0),
+            "nonfinite_resets": self.nonfinite_resets,
             "device": str(self.device),
             "world_size": self.dist.world_size,
             **self._summary_extra(),

@@ -456,6 +456,7 @@ class PPOTrainer(TrainingLoop):
     """
 
     algorithm = "ppo"
+    run_fields = ("env", "seed", "num_envs", "horizon", "hidden", "shared_network")
     history_keys = ("train_episode_reward", "eval_reward", "loss_objective", "loss_critic", "kl", "lr")
 
     def __init__(self, config: PPOConfig, *, env: EnvBase | None = None, eval_env: EnvBase | None = None) -> None:
@@ -499,7 +500,6 @@ class PPOTrainer(TrainingLoop):
                                   wandb_project=cfg.wandb_project)
         self._init_counters()
         self.episodes = EpisodeTracker(cfg.num_envs)
-        self._mid_epoch = False
 
     # ------------------------------------------------------------------ one epoch
     @property
@@ -569,7 +569,6 @@ class PPOTrainer(TrainingLoop):
         """Collect one batch, compute advantages, update; returns the epoch's metrics."""
         cfg = self.config
         t0 = time.perf_counter()
-        self._mid_epoch = True
         if cfg.lr_schedule == "linear":
             self._set_lr(cfg.lr + (cfg.min_lr - cfg.lr) * self.epoch / cfg.epochs)
         # 1. collect num_envs x horizon steps with the stochastic policy (no gradients)
@@ -587,7 +586,6 @@ class PPOTrainer(TrainingLoop):
         self.env_steps += cfg.batch_size
         dt = time.perf_counter() - t0
         self.wall_clock += dt
-        self._mid_epoch = False
         metrics.update(reward_mean=reward_mean, lr=self.lr, epoch_time_s=dt, env_steps_per_s=cfg.batch_size / dt,
                        action_std=float(self.nets.scale.log_std.detach().exp().mean()))
         if self.episodes.mean is not None:
@@ -663,8 +661,5 @@ class PPOTrainer(TrainingLoop):
             save_checkpoint({**self._policy_state(), "eval_reward": reward}, self.best_policy_path)
 
     # ------------------------------------------------------------------ the loop (TrainingLoop)
-    def _can_save_on_interrupt(self) -> bool:
-        return not self._mid_epoch  # a half-done epoch would not resume exactly: keep the last checkpoint
-
     def _summary_extra(self) -> dict[str, Any]:
         return {"optimizer": "adam"}

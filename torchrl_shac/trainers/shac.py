@@ -114,6 +114,8 @@ class SHACTrainer(TrainingLoop):
     """
 
     algorithm = "shac"
+    run_fields = ("env", "seed", "optimizer", "critic", "num_envs", "horizon", "actor_hidden", "critic_hidden",
+                  "rho", "eta", "looksam_k")
     history_keys = ("train_episode_reward", "eval_reward", "loss_actor", "loss_value")
 
     def __init__(self, config: SHACConfig, *, env: EnvBase | None = None, eval_env: EnvBase | None = None) -> None:

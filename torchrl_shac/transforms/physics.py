@@ -80,10 +80,12 @@ class PhysicsVariation(OwnGenerator, Transform):
             ``generator``, that generator as it is); see :meth:`set_seed`.
 
     Raises:
-        ValueError: no parameter given, a name in two modes, an empty grid axis, a bad range or
-            ``repeats``, and (once attached, see above) unknown names, which the message lists with
-            the valid ones, an env without ``params_key``, or a world count that is not
-            ``grid size x repeats``.
+        ValueError: no parameter given, a name in two modes, an empty or multi-dimensional grid
+            axis, a non-finite value, a bad range or ``repeats``, and (once attached, see above)
+            unknown names, which the message lists with the valid ones, an env without
+            ``params_key``, or a world count that is not ``grid size x repeats``.
+        TypeError: a value that is not a number, a grid axis that is not a sequence, or a
+            parameter name or ``params_key`` that is not a non-empty string.
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
@@ -153,6 +155,10 @@ class PhysicsVariation(OwnGenerator, Transform):
         self.grid_axes: dict[str, list[float]] = {}
         for name, axis in grid.items():
             if isinstance(axis, torch.Tensor):
+                if axis.dim() > 1:
+                    raise ValueError(f"grid[{name!r}] must be a 1-D axis of values, got a tensor of shape "
+                                     f"{tuple(axis.shape)}; each parameter takes its own axis, the grid is "
+                                     "their product.")
                 axis = axis.reshape(-1).tolist()
             if isinstance(axis, (str, bytes)) or not isinstance(axis, Sequence):
                 raise TypeError(f"grid[{name!r}] must be a sequence of values, got {axis!r}.")
