@@ -51,6 +51,23 @@ def test_bad_arguments_name_the_argument(kwargs, match):
         _env(**kwargs)
 
 
+def test_step_checks_the_shapes_of_state_and_params():
+    """A state or parameter of the wrong shape is refused by name (the kernels would read past it)."""
+    env = _env(num_envs=3)
+    td = env.reset()
+    td["action"] = torch.zeros(3, 1)
+    bad_state = td.clone()
+    bad_state["state", "joint_q"] = torch.zeros(3, 1)
+    with pytest.raises(ValueError, match=r"\('state', 'joint_q'\) must have shape \[3, 2\], got \(3, 1\)"):
+        env.step(bad_state)
+    name = next(iter(td["params"].keys()))
+    bad_param = td.clone()
+    bad_param["params", name] = torch.ones(3, 2)
+    with pytest.raises(ValueError, match=rf"\('params', '{name}'\) must have shape \[3\].*set_physics_params"):
+        env.step(bad_param)
+    env.step(td)  # the right shapes pass
+
+
 def test_unknown_env_name_lists_known_ones():
     with pytest.raises(ValueError, match="cartpole_swingup"):
         make_env("no_such_env", num_envs=1)

@@ -326,5 +326,33 @@ def test_restore_returns_to_theta_without_a_step(cls) -> None:
         opt.restore()
 
 
+
+@pytest.mark.parametrize("cls", [SAM, ASAM, LookSAM])
+def test_theta_is_never_lost(cls) -> None:
+    """A second first_step() without second_step()/restore() is refused, and a closure that raises
+    leaves the parameters at theta (no update)."""
+    w, b = make_params()
+    opt = cls([w, b], torch.optim.Adam, rho=0.1, lr=0.01)
+    theta = [w.detach().clone(), b.detach().clone()]
+    backward(w, b)
+    opt.first_step()
+    with pytest.raises(RuntimeError, match="still applied: call second_step"):
+        opt.first_step()
+    opt.restore()
+    assert torch.equal(w, theta[0]) and torch.equal(b, theta[1])
+
+    def failing_closure():
+        raise FloatingPointError("the perturbed rollout diverged")
+
+    backward(w, b)
+    with pytest.raises(FloatingPointError):
+        opt.step(failing_closure)
+    assert torch.equal(w, theta[0]) and torch.equal(b, theta[1])
+    assert not opt.base_optimizer.state, "no base step was taken"
+    backward(w, b)
+    opt.step(lambda: backward(w, b))  # usable again
+    assert not torch.equal(w, theta[0])
+
+
 if __name__ == "__main__":
     pytest.main([__file__])

@@ -132,6 +132,15 @@ def test_errors_name_the_problem():
         SHACLoss(actor, critic, gamma=0.9)
     with pytest.raises(ValueError, match="reduction"):
         SHACLoss(actor, critic, reduction="max")
+    # one world, a done mask without its trailing dim: it would broadcast to [h, h] and mark every step
+    td = _rollout([[1.0, 2.0, 3.0]], done=[[False, True, False]])
+    td["next", "done"] = td["next", "done"].squeeze(-1)
+    with pytest.raises(ValueError, match=r"\('next', 'done'\) must have shape \[1, 3, 1\].*unsqueeze"):
+        loss.loss_actor(td)
+    td = _rollout([[1.0, 2.0, 3.0]])
+    td["next", "reward"] = td["next", "reward"].squeeze(-1)
+    with pytest.raises(ValueError, match=r"\('next', 'reward'\) must have shape"):
+        loss(td)
 
 
 def test_state_dict_round_trip_and_soft_update():

@@ -117,6 +117,9 @@ def test_resume_refuses_a_checkpoint_of_another_run(tmp_path):
         SHACTrainer(_cfg(tmp_path, epochs=2, seed=1)).train()
     with pytest.raises(ValueError, match="actor_hidden"):
         SHACTrainer(_cfg(tmp_path, epochs=2, actor_hidden=(16,))).train()
+    with pytest.raises(ValueError, match="its optimizer is 'adam', this run's is 'asam'"):
+        SHACTrainer(_cfg(tmp_path, epochs=2, optimizer="asam")).train()
+    assert SHACTrainer(_cfg(tmp_path, epochs=2, rho=0.3)).train()["epochs"] == 2, "Adam does not use rho"
     fresh = SHACTrainer(_cfg(tmp_path, epochs=2, seed=1, resume=False)).train()
     assert fresh["seed"] == 1 and fresh["epochs"] == 2
     resumed = SHACTrainer(_cfg(tmp_path, epochs=3, seed=1, eval_interval=5)).train()  # other epochs: resumes

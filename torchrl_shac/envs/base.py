@@ -21,10 +21,12 @@ The contract, in one place:
   defaults (the nominal values, or those given to :meth:`set_physics_params`) and a partial reset
   (TorchRL's auto-reset) keeps each world's parameters of the last step. :meth:`reset_done` is
   the partial reset of the done worlds without a host synchronisation (CUDA-graph capturable).
-* **Non-finite safety.** A world whose state, observation or reward becomes NaN/inf keeps its
-  previous (finite) state, gets reward 0 and ``terminated=True`` (so TorchRL resets it), is flagged
-  in ``("info", "nonfinite")`` and counted in :attr:`num_nonfinite_resets`; its gradients are zeroed
-  so that nothing leaks into other worlds. Worlds whose *backward* adjoints are non-finite are
+* **Non-finite safety.** A world whose state, observation or reward becomes NaN/inf gets reward 0,
+  a zero observation and ``terminated=True`` (so TorchRL resets it), is flagged in
+  ``("info", "nonfinite")`` and counted in :attr:`num_nonfinite_resets`; its gradients are zeroed
+  so that nothing leaks into other worlds. Where the simulation's own outputs are non-finite, the
+  world also keeps its previous (finite) state; one whose state is finite but whose reward or
+  observation overflows keeps the new state until its reset. Worlds whose *backward* adjoints are non-finite are
   zeroed and counted in :attr:`num_nonfinite_grads`.
 
 Subclasses implement :meth:`_state_layout`, :meth:`_param_defaults`, :meth:`_simulate`,
@@ -83,7 +85,9 @@ class WarpEnv(EnvBase):
     Keyword Args:
         num_envs: number of worlds simulated in parallel (the TensorDict batch size).
         device: ``"cpu"`` or ``"cuda:N"``; Warp kernels and all tensors live there.
-        requires_grad: if ``False`` the step never records a tape (inference / PPO use).
+        requires_grad: if ``False`` the step never records a tape (inference / PPO use): no
+            gradient flows through the physics, though a reward term computed in torch from the
+            action (e.g. an action penalty) still has one.
         episode_length: steps after which a world is truncated; defaults to the env's own.
         early_termination: whether the env's termination rule (e.g. a fallen torso) applies.
         stochastic_init: sample perturbed initial states; ``False`` gives the nominal start pose.
@@ -418,6 +422,14 @@ class WarpEnv(EnvBase):
         action = action.to(torch.float32).clamp(-1.0, 1.0)
         states = [tensordict.get(("state", k)) for k in self._state_dims]
         params = [tensordict.get(("params", k)) for k in self._nominal_params]
+        # shapes only (no host sync): the kernels index flat buffers and would read past a short one
+        for (k, d), s in zip(self._state_dims.items(), states, strict=True):
+            if s.shape != (self.num_envs, d):
+                raise ValueError(f"('state', {k!r}) must have shape [{self.num_envs}, {d}], got {tuple(s.shape)}.")
+        for k, v in zip(self._nominal_params, params, strict=True):
+            if v.shape != (self.num_envs,):
+                raise ValueError(f"('params', {k!r}) must have shape [{self.num_envs}], got {tuple(v.shape)}; "
+                                 "set per-world values with env.set_physics_params() or PhysicsVariation.")
         inputs = (action, *states, *params)
         grad_path = self.requires_grad and torch.is_grad_enabled() and any(t.requires_grad for t in inputs)
         if grad_path:

@@ -16,7 +16,9 @@ Python loop). It follows the ``gymnasium.vector.VectorEnv`` API of Gymnasium 1.x
     observation with ``reward = 0``, ``terminated = truncated = False``.
   - ``SAME_STEP``: the ending step already returns the first observation of the next episode;
     the last one is in ``info["final_obs"]`` (an object array, ``None`` for the other worlds, with
-    the mask ``info["_final_obs"]``; likewise ``info["final_info"]``).
+    the mask ``info["_final_obs"]``); ``info["final_info"]`` is ``{}`` with the mask
+    ``info["_final_info"]``, as Gymnasium's ``SyncVectorEnv`` returns for envs without infos (the
+    ending step's ``info["nonfinite"]`` stays at the top level).
   - ``DISABLED``: nothing is reset automatically; call ``reset(options={"reset_mask": mask})``.
     Stepping a world that ended and was not reset raises ``RuntimeError``.
 
@@ -305,10 +307,8 @@ class WarpVectorEnv(VectorEnv):
                 final = self._out(obs)
                 mask = ended.cpu().numpy()
                 final_obs = np.full(n, None, dtype=object)
-                final_info = np.full(n, None, dtype=object)
                 for i in np.flatnonzero(mask):
                     final_obs[i] = final[i]
-                    final_info[i] = {}
                 info["final_obs"], info["_final_obs"] = final_obs, mask.copy()
                 info["final_info"], info["_final_info"] = {}, mask.copy()
                 carried = self._partial_reset(carried, ended)
@@ -574,7 +574,10 @@ def make_gym_env(
     """Build a one-world ``make_env(env_name, num_envs=1, ...)`` as a :class:`WarpGymEnv`.
 
     The ``entry_point`` of the Gymnasium ids (``gymnasium.make``); arguments as in
-    :func:`make_vector_env`.
+    :func:`make_vector_env`. Through ``gymnasium.make``, pass the episode length as
+    ``episode_length=N``: Gymnasium keeps ``gymnasium.make(..., max_episode_steps=N)`` for itself
+    (a ``TimeLimit`` wrapper, which cannot lengthen the env's own ``episode_length``); called
+    directly, or through ``gymnasium.make_vec``, ``max_episode_steps`` sets ``episode_length``.
 
     Raises:
         ValueError: a ``render_mode`` (rendering is not supported).

@@ -45,9 +45,11 @@ class SHACLoss(LossModule):
         loss_critic_type: ``"l2"`` (DiffRL), ``"l1"`` or ``"smooth_l1"``.
         bootstrap: add the target critic's value at episode ends and the window end (SHAC). With
             ``False`` and a window of a whole episode the actor loss is BPTT's (the analytic policy
-            gradient of the return, no critic).
+            gradient of the return, no critic); the critic targets of :meth:`value_targets` then
+            bootstrap with zeros too (returns cut off at the window's end).
         reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``, over the batch dims.
-        gamma: deprecated; use ``make_value_estimator(gamma=...)``.
+        gamma: not accepted (a ``TypeError`` says so): the discount is the value estimator's, set
+            with ``make_value_estimator(ValueEstimators.TDLambda, gamma=...)``.
 
     .. note:: The discount factor of the actor loss is the value estimator's ``gamma``
        (defaults: TD(lambda) with ``gamma=0.99``, ``lmbda=0.95``). Update the target critic with
@@ -88,8 +90,9 @@ class SHACLoss(LossModule):
             done (NestedKey): episode end, read under ``"next"``. Defaults to ``"done"``.
             terminated (NestedKey): termination (no bootstrap), under ``"next"``. Defaults to
                 ``"terminated"``.
-            truncated (NestedKey): truncation (bootstrap from the pre-reset observation), under
-                ``"next"``. Defaults to ``"truncated"``.
+            truncated (NestedKey): truncation, under ``"next"``: listed in ``in_keys`` only, the
+                loss reads a truncation as ``done & ~terminated`` (bootstrap from the pre-reset
+                observation). Defaults to ``"truncated"``.
             value (NestedKey): the critic's output. Defaults to ``"state_value"``.
             value_target (NestedKey): where the TD(lambda) targets are written. Defaults to
                 ``"value_target"``.
@@ -275,6 +278,14 @@ class SHACLoss(LossModule):
         reward = nxt.get(self.tensor_keys.reward)
         done = nxt.get(self.tensor_keys.done)
         terminated = nxt.get(self.tensor_keys.terminated, done)
+        expected = (*tensordict.batch_size, 1)
+        for key, t in ((self.tensor_keys.reward, reward), (self.tensor_keys.done, done),
+                       (self.tensor_keys.terminated, terminated)):
+            if t.shape != expected:  # a missing trailing dim would broadcast the masks silently
+                raise ValueError(
+                    f"('next', {key!r}) must have shape {list(expected)} (the rollout's batch size and a trailing "
+                    f"dim of 1, as TorchRL envs write it), got {tuple(t.shape)}; e.g. use .unsqueeze(-1)."
+                )
         next_value = self._next_value(nxt)
         if next_value.shape != reward.shape:
             raise ValueError(

@@ -124,8 +124,14 @@ class SAM(torch.optim.Optimizer):
         """Moves to ``theta + eps`` (saving ``theta``) and returns ``||eps||_2``.
 
         Raises:
-            RuntimeError: If no parameter has a gradient.
+            RuntimeError: If no parameter has a gradient, or if the parameters are still perturbed
+                by an earlier ``first_step()`` (its ``theta`` would be lost).
         """
+        if any("old_p" in self.state.get(p, {}) for g in self.param_groups for p in g["params"]):
+            raise RuntimeError(
+                f"{type(self).__name__}.first_step() called while an earlier first_step() is still applied: "
+                "call second_step() (update) or restore() (drop it) first."
+            )
         pairs = self._with_grad()
         if not pairs:
             raise RuntimeError(
@@ -188,10 +194,17 @@ class SAM(torch.optim.Optimizer):
 
         Returns:
             The closure's return value (the loss at ``theta + eps``).
+
+        If the closure raises, the parameters are restored to ``theta`` (no update) before the
+        exception propagates.
         """
         closure = self._require_closure(closure)
         self.first_step(zero_grad=True)
-        loss = closure()
+        try:
+            loss = closure()
+        except BaseException:
+            self.restore()
+            raise
         self.second_step()
         return loss
 

@@ -147,6 +147,10 @@ class TrainingLoop:
         """Worlds reset for a non-finite state over the whole run, resumes included."""
         return self._nonfinite_resets_before + self._env_nonfinite_resets()
 
+    def _defining_fields(self) -> tuple[str, ...]:
+        """The :attr:`run_fields` that matter for this run's config (a trainer may drop unused ones)."""
+        return self.run_fields
+
     def _check_resumable(self, state: dict[str, Any]) -> None:
         """Raise ``ValueError`` if the checkpoint ``state`` was written by a run whose
         :attr:`run_fields` differ from this one's (e.g. another seed into the same ``out_dir``)."""
@@ -156,7 +160,7 @@ class TrainingLoop:
         def norm(v: Any) -> Any:
             return [norm(x) for x in v] if isinstance(v, (list, tuple)) else v
 
-        for name in self.run_fields:
+        for name in self._defining_fields():
             if name in saved and name in mine and norm(saved[name]) != norm(mine[name]):
                 raise ValueError(
                     f"{self.checkpoint_path} belongs to another run: its {name} is {saved[name]!r}, this "

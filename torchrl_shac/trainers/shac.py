@@ -115,7 +115,7 @@ class SHACTrainer(TrainingLoop):
 
     algorithm = "shac"
     run_fields = ("env", "seed", "optimizer", "critic", "num_envs", "horizon", "actor_hidden", "critic_hidden",
-                  "rho", "eta", "looksam_k")
+                  "rho", "eta", "looksam_k", "looksam_alpha")
     history_keys = ("train_episode_reward", "eval_reward", "loss_actor", "loss_value")
 
     def __init__(self, config: SHACConfig, *, env: EnvBase | None = None, eval_env: EnvBase | None = None) -> None:
@@ -332,6 +332,11 @@ class SHACTrainer(TrainingLoop):
         return float(evaluate_policy(self.eval_env, self.actor).mean())
 
     # ------------------------------------------------------------------ checkpoints
+    def _defining_fields(self) -> tuple[str, ...]:
+        looksam = ("looksam_k", "looksam_alpha")
+        unused = {"adam": ("rho", "eta", *looksam), "sam": ("eta", *looksam), "asam": looksam}
+        return tuple(f for f in self.run_fields if f not in unused.get(self.config.optimizer, ()))
+
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue the run exactly (on the same device)."""
         return {
