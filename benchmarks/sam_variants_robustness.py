@@ -20,8 +20,8 @@ from its ``summary.json`` (``time_per_epoch_s``: the training epochs only, no ev
 rho=R``, folders ``shac-asam_r{R}_s{seed}``; the ``--rho`` radius keeps ``shac-asam_s{seed}``), the
 paper's rho sweep; ``--no-looksam`` leaves LookSAM out, e.g. (docs/results.md section 4.2)::
 
-    python benchmarks/sam_variants_robustness.py --seeds 0 1 2 3 4 --epochs 150 --num-envs 32 --rho 0.2 \
-        --rhos 0.05 0.5 1 2 --no-looksam --rollouts 100 --json docs/data/cpu_cartpole_rho_sweep.json \
+    python benchmarks/sam_variants_robustness.py --seeds 0 1 2 3 4 --epochs 150 --num-envs 32 --rho 0.2 \\
+        --rhos 0.05 0.5 1 2 --no-looksam --rollouts 100 --json docs/data/cpu_cartpole_rho_sweep.json \\
         --figure docs/figures/cartpole_rho_sweep_noise.png
 
 ``--alphas A1 A2 ...`` replaces the single LookSAM-ASAM run per seed by one per LookSAM mixing factor
@@ -29,8 +29,8 @@ paper's rho sweep; ``--no-looksam`` leaves LookSAM out, e.g. (docs/results.md se
 section-4 folder ``looksam-asam_s{seed}`` is reused for the alpha whose ``summary.json`` config it
 matches), e.g. the alpha study of docs/results.md section 4.1::
 
-    python benchmarks/sam_variants_robustness.py --seeds 0 1 2 --epochs 150 --num-envs 32 --rho 0.2 \
-        --looksam-k 5 --alphas 0 0.3 0.7 --json docs/data/cpu_cartpole_looksam_alpha.json \
+    python benchmarks/sam_variants_robustness.py --seeds 0 1 2 --epochs 150 --num-envs 32 --rho 0.2 \\
+        --looksam-k 5 --alphas 0 0.3 0.7 --json docs/data/cpu_cartpole_looksam_alpha.json \\
         --figure docs/figures/cartpole_looksam_alpha_noise.png
 
 Resumable: a run whose ``summary.json`` reports the requested epochs is not trained again (an

@@ -119,7 +119,9 @@ def test_robustness_study_and_cli(trained, tmp_path):
     done = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=300)
     assert "no figures" in done.stderr and not (study / "cartpole_swingup_action_noise.png").exists()
     assert "Reward vs action noise" in (study / "report.md").read_text()
-    cli_main(["--replot", str(study)])
+    from torchrl_shac.evaluation.__main__ import console_main
+
+    assert console_main(["--replot", str(study)]) is None  # the console script exits with status 0
     assert (study / "cartpole_swingup_action_noise.png").is_file()
     assert "![noise]" in (study / "report.md").read_text()
 

@@ -28,3 +28,10 @@ def test_ci_installs_pinned_torch_before_the_package_and_pyproject_keeps_a_range
     assert ">=" in torch_req and "<" in torch_req, torch_req
     quick = _readme_block_after("## Quick start")
     assert quick.startswith("pip install torch==2.13.0 && "), quick
+
+
+def test_console_script_points_at_the_wrapper_that_exits_zero():
+    """``torchrl-shac-eval`` must not be ``main`` itself: the script wrapper ``sys.exit``s its return
+    value, and ``main`` returns the results dict (exit status 1)."""
+    (target,) = re.findall(r'^torchrl-shac-eval = "(.*)"$', (ROOT / "pyproject.toml").read_text(), re.M)
+    assert target == "torchrl_shac.evaluation.__main__:console_main", target

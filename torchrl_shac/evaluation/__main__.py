@@ -1,7 +1,7 @@
 """``python -m torchrl_shac.evaluation``: the robustness study from the command line.
 
-    python -m torchrl_shac.evaluation --env ant --out runs/ant_study \
-        --policy SHAC=runs/ant/shac_s0/checkpoints/best_policy.pt,runs/ant/shac_s1/checkpoints/best_policy.pt \
+    python -m torchrl_shac.evaluation --env ant --out runs/ant_study \\
+        --policy SHAC=runs/ant/shac_s0/checkpoints/best_policy.pt,runs/ant/shac_s1/checkpoints/best_policy.pt \\
         --policy SHAC-ASAM=runs/ant/asam_s0/checkpoints/best_policy.pt --rollouts 100 --device cuda:0
 """
 
@@ -69,5 +69,11 @@ def main(argv: list[str] | None = None) -> dict:
     )
 
 
+def console_main(argv: list[str] | None = None) -> None:
+    """The ``torchrl-shac-eval`` console script: :func:`main`, exiting with status 0 on success
+    (the script wrapper would pass :func:`main`'s results dict to ``sys.exit``)."""
+    main(argv)
+
+
 if __name__ == "__main__":
-    main()
+    console_main()
