@@ -29,6 +29,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from torchrl_shac.evaluation import plot_curves, robustness_study
 from torchrl_shac.evaluation.policies import load_policy
@@ -37,14 +38,38 @@ from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sw
 HERE = Path(__file__).resolve().parent
 
 
-def finished(out: Path) -> dict | None:
-    """The run's summary if it says the run is finished, else ``None``."""
+def _same(value: Any, text: str) -> bool:
+    """Whether a config value (from ``summary.json``) is what the command-line ``text`` sets."""
+    if isinstance(value, bool):
+        return text.lower() in ("1", "true", "yes", "on") if value else text.lower() in ("0", "false", "no", "off")
+    if isinstance(value, (int, float)):
+        try:
+            return float(text) == float(value)
+        except ValueError:
+            return False
+    if isinstance(value, (list, tuple)):
+        return [str(x) for x in value] == text.replace(",", " ").split()
+    return str(value) == text
+
+
+def finished(out: Path, args: list[str] | None = None) -> dict | None:
+    """The run's summary if it says the run is finished and, given the job's command-line ``args``
+    (``--name value`` pairs), was trained with those values; else ``None`` (the trainer then runs:
+    it resumes an unfinished run, continues one with a larger ``--epochs``, and refuses a checkpoint
+    of another run with an error that names the differing field)."""
     summary = out / "summary.json"
-    if summary.is_file():
-        s = json.loads(summary.read_text())
-        if s.get("epochs", 0) >= s.get("target_epochs", s.get("epochs", 0)):
-            return s
-    return None
+    if not summary.is_file():
+        return None
+    s = json.loads(summary.read_text())
+    if s.get("epochs", 0) < s.get("target_epochs", s.get("epochs", 0)):
+        return None
+    config = s.get("config", {})
+    pairs = zip(args or [], (args or [])[1:], strict=False)
+    for name, value in pairs:
+        key = name[2:].replace("-", "_") if name.startswith("--") else None
+        if key in config and key != "device" and not _same(config[key], value):
+            return None
+    return s
 
 
 def run_all(jobs: list[tuple[str, Path, list[str]]], max_parallel: int) -> list[dict]:
@@ -52,10 +77,15 @@ def run_all(jobs: list[tuple[str, Path, list[str]]], max_parallel: int) -> list[
     unfinished, at most ``max_parallel`` at a time (one device can run several: the small SHAC
     worlds leave a GPU mostly idle); return every job's summary, in order.
 
-    A ``SIGTERM`` or ``Ctrl-C`` reaches the running trainers, which checkpoint and stop; rerunning
-    resumes them.
+    A ``SIGTERM`` or ``Ctrl-C`` of this script is passed on to the running trainers as a ``SIGTERM``
+    (they run in sessions of their own, so a terminal's Ctrl-C does not reach them directly):
+    each finishes its epoch, checkpoints and stops; rerunning resumes them.
+
+    Raises:
+        RuntimeError: naming the runs that failed, or that stopped before their last epoch (e.g. a
+            ``SIGTERM`` sent to a trainer alone).
     """
-    pending = [(i, script, out, args) for i, (script, out, args) in enumerate(jobs) if finished(out) is None]
+    pending = [(i, script, out, args) for i, (script, out, args) in enumerate(jobs) if finished(out, args) is None]
     running: list[tuple[subprocess.Popen, list[str]]] = []
     failed: list[str] = []
 
@@ -69,7 +99,7 @@ def run_all(jobs: list[tuple[str, Path, list[str]]], max_parallel: int) -> list[
                 _, script, out, args = pending.pop(0)
                 cmd = [sys.executable, str(HERE / script), *args, "--out", str(out), "--progress-bar", "false"]
                 print("+", " ".join(cmd), flush=True)
-                running.append((subprocess.Popen(cmd), cmd))
+                running.append((subprocess.Popen(cmd, start_new_session=True), cmd))
             time.sleep(0.5)
             for proc, cmd in [r for r in running if r[0].poll() is not None]:
                 running.remove((proc, cmd))
@@ -83,6 +113,9 @@ def run_all(jobs: list[tuple[str, Path, list[str]]], max_parallel: int) -> list[
             proc.wait()
     if failed:
         raise RuntimeError("training failed (rerun to resume):\n  " + "\n  ".join(failed))
+    unfinished = [str(out) for _, out, args in jobs if finished(out, args) is None]
+    if unfinished:
+        raise RuntimeError("training stopped before the last epoch (rerun to resume):\n  " + "\n  ".join(unfinished))
     return [json.loads((out / "summary.json").read_text()) for _, out, _ in jobs]
 
 
@@ -134,18 +167,25 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--mps", action="store_true",
                    help="run the concurrent trainings under NVIDIA's multi-process service (CUDA, --jobs > 1)")
     args = p.parse_args(argv)
-    if args.jobs < 1:
-        p.error(f"--jobs must be >= 1, got {args.jobs}")
-    out = Path(args.out or f"runs/paper_{args.env}")
+    for name in ("jobs", "seeds", "rollouts", "epochs", "ppo_epochs"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if len(set(args.rho_sweep)) != len(args.rho_sweep):
+        p.error(f"--rho-sweep has a value twice ({args.rho_sweep}): each value trains one run in its own folder")
+    for rho in [args.rho, *args.rho_sweep]:
+        if not rho >= 0:
+            p.error(f"--rho / --rho-sweep values must be >= 0, got {rho}")
+    out = Path(args.out or (f"runs/paper_{args.env}_quick" if args.quick else f"runs/paper_{args.env}"))
     common = ["--env", args.env, "--device", args.device]
     extra, ppo_extra = [], []
     if args.quick:
         args.epochs, args.ppo_epochs, args.rollouts = args.epochs or 3, args.ppo_epochs or 2, min(args.rollouts, 4)
         extra = ["--num-envs", "8", "--horizon", "8", "--critic-minibatches", "2", "--eval-envs", "4"]
         ppo_extra = ["--num-envs", "16"]
-    if args.epochs:
+    if args.epochs is not None:
         extra += ["--epochs", str(args.epochs)]
-    if args.ppo_epochs:
+    if args.ppo_epochs is not None:
         ppo_extra += ["--epochs", str(args.ppo_epochs)]
 
     summaries: dict[str, list[dict]] = {}

@@ -164,13 +164,7 @@ def test_degradation_is_relative_to_each_algorithms_nominal_cell():
 
 def test_reproduce_paper_reports_failed_runs(tmp_path):
     """A training run that fails is named in the error (the others still run)."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "examples" / "reproduce_paper.py"
-    spec = importlib.util.spec_from_file_location("reproduce_paper", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _reproduce_paper_module()
     jobs = [("train_shac.py", tmp_path / "bad", ["--env", "cartpole_swingup", "--num-envs", "0"])]
     with pytest.raises(RuntimeError, match="num-envs 0"):
         mod.run_all(jobs, 2)
@@ -260,3 +254,41 @@ def test_cli_collects_the_paths_of_a_repeated_label(monkeypatch, tmp_path):
 def test_sharpness_rejects_a_nan_radius():
     with pytest.raises(ValueError, match="rho must be a finite float >= 0"):
         policy_sharpness("cartpole_swingup", None, rho=float("nan"))
+
+
+def _reproduce_paper_module():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "reproduce_paper.py"
+    spec = importlib.util.spec_from_file_location("reproduce_paper", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_reproduce_paper_skips_only_runs_trained_as_asked(tmp_path):
+    """A finished run counts only if it was trained with the job's arguments (a --quick run, or
+    another rho, in the same folder is not the run asked for)."""
+    mod = _reproduce_paper_module()
+    summary = {"epochs": 3, "target_epochs": 3, "config": {"env": "cartpole_swingup", "epochs": 3, "rho": 0.75,
+                                                           "num_envs": 8, "obs_norm": True, "actor_hidden": [64, 64],
+                                                           "device": "cuda:0"}}
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    asked = ["--env", "cartpole_swingup", "--device", "cpu", "--epochs", "3", "--rho", "0.75", "--num-envs", "8",
+             "--obs-norm", "true", "--actor-hidden", "64,64"]
+    assert mod.finished(tmp_path, asked) == summary, "the device may differ"
+    for name, value in [("--epochs", "2000"), ("--rho", "0.5"), ("--num-envs", "64"), ("--obs-norm", "false"),
+                        ("--actor-hidden", "32,32")]:
+        other = [*asked]
+        other[other.index(name) + 1] = value
+        assert mod.finished(tmp_path, other) is None, name
+
+
+def test_reproduce_paper_checks_its_arguments_first(capsys):
+    mod = _reproduce_paper_module()
+    for argv, match in [(["--seeds", "0"], "--seeds must be >= 1"), (["--rollouts", "0"], "--rollouts must be >= 1"),
+                        (["--epochs", "0"], "--epochs must be >= 1"), (["--rho-sweep", "0.5", "0.5"], "twice")]:
+        with pytest.raises(SystemExit):
+            mod.main(["--env", "cartpole_swingup", *argv])
+        assert match in capsys.readouterr().err, argv

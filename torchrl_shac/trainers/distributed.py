@@ -8,9 +8,12 @@ Launched by ``torchrun --nproc-per-node K examples/train_shac_asam.py ...`` (whi
   gradient, so the perturbation is the same on every rank;
 * the observation statistics merge every rank's window (exact parallel mean/variance merge);
 * parameters start equal (rank 0's are broadcast), exploration noise and initial states differ
-  per rank (seed + rank);
+  per rank (seed ``seed + 7919 * rank`` for torch and the env, so that seed 1's rank 0 does not
+  repeat seed 0's rank 1);
 * rank 0 alone logs, evaluates and writes checkpoints; a checkpoint holds every rank's carried
-  state and RNG states, so resuming continues every rank exactly.
+  state and RNG states, so resuming continues every rank exactly. The training-episode reward
+  and ``nonfinite_resets`` that it logs and writes to ``summary.json`` are rank 0's worlds' (the
+  updates use every rank's).
 """
 
 from __future__ import annotations

@@ -127,7 +127,7 @@ class SHACTrainer(TrainingLoop):
         torch.manual_seed(cfg.seed)
         self.out_dir = Path(cfg.out_dir)
         base = env if env is not None else make_env(
-            cfg.env, num_envs=cfg.num_envs, device=self.device, seed=cfg.seed + rank, **cfg.env_kwargs
+            cfg.env, num_envs=cfg.num_envs, device=self.device, seed=cfg.seed + 7919 * rank, **cfg.env_kwargs
         )
         obs_dim = base.observation_spec["observation"].shape[-1]
         act_dim = base.action_spec.shape[-1]
