@@ -74,6 +74,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
                    help="the actor window replayed from a CUDA graph (SHACConfig.window_cuda_graph), eager, or both")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
+    k = OPTIMIZERS["LookSAM-ASAM (k=5)"]["looksam_k"]
+    if args.epochs < 1 or args.epochs % k:
+        p.error(f"--epochs must be a positive multiple of LookSAM's k = {k} (got {args.epochs}): its ascent runs "
+                f"every k-th update, and a mean over another count over- or under-counts it")
     on_off = {"on": [True], "off": [False], "both": [True, False]}
     modes = [(c, w) for w in on_off[args.window_graph] for c in on_off[args.cuda_graphs]]
     rows = []

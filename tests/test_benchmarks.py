@@ -32,10 +32,13 @@ def test_env_throughput(tmp_path):
 
 
 def test_shac_epoch_time(tmp_path):
-    rows = _load("shac_epoch_time").main(["--envs", "cartpole_swingup", "--epochs", "1", "--num-envs", "4",
-                                          "--out", str(tmp_path / "e.json")])
+    script = _load("shac_epoch_time")
+    with pytest.raises(SystemExit):  # LookSAM ascends every 5th update: another count mis-weights it
+        script.main(["--envs", "cartpole_swingup", "--epochs", "4"])
+    rows = script.main(["--envs", "cartpole_swingup", "--epochs", "5", "--num-envs", "4",
+                        "--out", str(tmp_path / "e.json")])
     assert [r["algorithm"] for r in rows] == ["SHAC", "SHAC-ASAM", "LookSAM-ASAM (k=5)"]
-    assert rows[0]["ratio_to_shac"] == 1.0 and all(len(r["epoch_times_s"]) == 1 for r in rows)
+    assert rows[0]["ratio_to_shac"] == 1.0 and all(len(r["epoch_times_s"]) == 5 for r in rows)
     assert not any(r["window_captured"] for r in rows)  # eager on the CPU
 
 

@@ -152,7 +152,8 @@ def test_config_cli_and_validation():
                        (dict(num_envs=0), "num_envs"), (dict(lr=-1.0), "lr"), (dict(gamma=1.5), "gamma"),
                        (dict(lr_schedule="cosine"), "lr_schedule"), (dict(obs_clip=0.0), "obs_clip"),
                        (dict(hidden=()), "hidden"), (dict(min_lr=1.0, max_lr=0.1), "min_lr"),
-                       (dict(critic_coef=float("nan")), "critic_coef")]:
+                       (dict(critic_coef=float("nan")), "critic_coef"), (dict(clip_epsilon=1.5), "clip_epsilon"),
+                       (dict(lr=1e-7), r"lr must lie in \[min_lr, max_lr\]")]:
         with pytest.raises(ValueError, match=field):
             PPOConfig(**bad)
 

@@ -106,7 +106,8 @@ class PPOConfig(RunConfig):
     lr: float = 3e-4
     """Initial Adam learning rate (``learning_rate``)."""
     lr_schedule: Literal["adaptive", "linear", "constant"] = "adaptive"
-    """``adaptive``: rl_games' KL-adaptive rate; ``linear``: decay to ``min_lr`` at the last epoch."""
+    """``adaptive``: rl_games' KL-adaptive rate; ``linear``: decay towards ``min_lr`` (epoch ``e``, from 0,
+    uses ``lr + (min_lr - lr) * e / epochs``: the last epoch's rate is one step short of it)."""
     kl_threshold: float = 0.008
     """Target KL of the adaptive schedule: lr / 1.5 above 2x, lr * 1.5 below 0.5x (per minibatch)."""
     min_lr: float = 1e-6
@@ -146,8 +147,8 @@ class PPOConfig(RunConfig):
     grad_norm: float | None = 1.0
     """Global grad-norm clip (``grad_norm`` with ``truncate_grads``); ``None`` disables clipping."""
     eval_interval: int = 25
-    """Deterministic evaluation every this many epochs (0 disables; the first and last epochs are always
-    evaluated)."""
+    """Deterministic evaluation every this many epochs (0 disables; an evaluation before the first
+    epoch and one after the last always run)."""
     out_dir: str = "runs/ppo"
     """Run directory: logs, checkpoints, ``summary.json``."""
 
@@ -185,8 +186,12 @@ class PPOConfig(RunConfig):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite float, got {v!r}.")
-        if not self.min_lr <= self.max_lr:
-            raise ValueError(f"min_lr must be <= max_lr, got min_lr={self.min_lr}, max_lr={self.max_lr}.")
+        if not self.min_lr <= self.lr <= self.max_lr:
+            raise ValueError(f"lr must lie in [min_lr, max_lr] (the schedules stay in that range), got lr={self.lr}, "
+                             f"min_lr={self.min_lr}, max_lr={self.max_lr}.")
+        if not self.clip_epsilon < 1:
+            raise ValueError(f"clip_epsilon must be in (0, 1) (the ratio is clipped to [1 - eps, 1 + eps]), "
+                             f"got {self.clip_epsilon!r}.")
         for name in ["critic_coef", "entropy_coef", "bounds_loss_coef"]:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
@@ -230,7 +235,7 @@ class ObservationNormalizer(nn.Module):
         obs_dim: observation size.
 
     Keyword Args:
-        enabled: ``False`` makes it the identity (the statistics are still kept).
+        enabled: ``False`` makes it the identity (the trainer then does not update its statistics).
         clip: bound of the normalised observation (``None``: no clipping).
     """
 
@@ -437,7 +442,7 @@ class PPOTrainer(TrainingLoop):
     Keyword Args:
         env: a batched env to collect from (default: ``make_env(config.env, requires_grad=False, ...)``).
         eval_env: a batched env for deterministic evaluation (default: one with ``config.eval_envs``
-            worlds and seed ``config.seed + 1``).
+            worlds; every evaluation reseeds it with ``config.seed + 10_000``).
 
     Attributes:
         nets: the :class:`PPONetworks` (actor, critic, normalisers).
@@ -456,7 +461,7 @@ class PPOTrainer(TrainingLoop):
     """
 
     algorithm = "ppo"
-    run_fields = ("env", "seed", "num_envs", "horizon", "hidden", "shared_network")
+    run_fields = ("env", "seed", "num_envs", "horizon", "hidden", "shared_network", "value_norm")
     history_keys = ("train_episode_reward", "eval_reward", "loss_objective", "loss_critic", "kl", "lr")
 
     def __init__(self, config: PPOConfig, *, env: EnvBase | None = None, eval_env: EnvBase | None = None) -> None:

@@ -77,7 +77,7 @@ def evaluate_policy(env: EnvBase, policy, *, max_steps: int | None = None) -> to
     """
     base = _base_env(env)
     steps = max_steps if max_steps is not None else getattr(base, "episode_length", 1000)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):  # no graph is built
         td = env.reset()
         ret = torch.zeros(env.batch_size, device=env.device)
         alive = torch.ones(env.batch_size, dtype=torch.bool, device=env.device)
