@@ -53,8 +53,12 @@ def _warm_start(env, actor, steps: int, seed: int):
 
 
 def _rollout_return(env, td0, horizon: int, seed: int, actor=None, actions=None):
-    """Return ``sum_t mean_worlds r_t`` over ``horizon`` steps with auto-resets; also #terminations."""
+    """Return ``sum_t mean_worlds r_t`` over ``horizon`` steps with auto-resets; also #terminations.
+
+    The action noise (torch's seed) and the auto-resets' initial states (the env's generator) are
+    both reseeded, so that a longer window extends a shorter one, resets included."""
     torch.manual_seed(seed)
+    env.set_seed(seed)
     td = td0.clone(False)
     total = 0.0
     n_term = 0
