@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         env = make_env(name, num_envs=args.num_envs, device=args.device, seed=0)
         td = env.reset()
         td["action"] = torch.zeros(args.num_envs, env.action_dim, device=args.device, requires_grad=True)
+        _sync(args.device)  # the reset's kernels belong to build_s, not to the first step
         t1 = time.perf_counter()
         out = env.step(td)
         _sync(args.device)

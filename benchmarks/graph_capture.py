@@ -2,8 +2,11 @@
 
     python benchmarks/graph_capture.py --envs ant humanoid --num-envs 64 --device cuda:0 --out graph.json
 
-For each env, two windows of ``--horizon`` steps with open-loop actions that require grad (the same
-windows as ``benchmarks/env_throughput.py``), each forward + backward:
+For each env, two windows of ``--horizon`` steps with open-loop actions that require grad, each
+forward + backward. They are ``benchmarks/env_throughput.py``'s windows except that every window
+starts from one fixed start state (a graph replays fixed buffers), where ``env_throughput.py``
+resets the env inside each timed window; the two scripts' eager numbers are therefore close but
+not interchangeable (the reset's share of a 32-step window was not measured):
 
 * ``raw``: the autograd bridge alone (``WarpStepFunction``: physics, observation kernel);
 * ``torchrl``: ``env.step`` + ``step_mdp`` and the summed reward (the TorchRL layer included);
