@@ -153,7 +153,9 @@ def test_config_cli_and_validation():
                        (dict(lr_schedule="cosine"), "lr_schedule"), (dict(obs_clip=0.0), "obs_clip"),
                        (dict(hidden=()), "hidden"), (dict(min_lr=1.0, max_lr=0.1), "min_lr"),
                        (dict(critic_coef=float("nan")), "critic_coef"), (dict(clip_epsilon=1.5), "clip_epsilon"),
-                       (dict(lr=1e-7), r"lr must lie in \[min_lr, max_lr\]")]:
+                       (dict(lr=1e-7), r"lr must lie in \[min_lr, max_lr\]"), (dict(hidden=64), "hidden"),
+                       (dict(hidden=(64.7,)), "hidden"), (dict(gamma="0.9"), "gamma"),
+                       (dict(init_log_std=True), "init_log_std"), (dict(obs_clip="5"), "obs_clip")]:
         with pytest.raises(ValueError, match=field):
             PPOConfig(**bad)
 
