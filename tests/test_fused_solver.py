@@ -152,6 +152,18 @@ def test_solver_options_are_validated_and_block_dim_changes_nothing_on_cpu():
     assert torch.equal(ta["state", "joint_q"], tb["state", "joint_q"])
 
 
+def test_drives_on_a_planar_root_are_refused_and_implicit_contact_must_be_a_bool():
+    """The fused kernel applies no joint drive: one on any non-FREE dof (here the Hopper's planar
+    root) is refused, not ignored; a non-bool ``implicit_contact`` (e.g. the string "false") too."""
+    env = make_env("hopper", num_envs=1)
+    template = copy.deepcopy(env.sim.template)
+    template.joint_target_ke = [500.0] + list(template.joint_target_ke[1:])
+    with pytest.raises(NotImplementedError, match="joint_target_ke.*set them to 0.*solver='newton'"):
+        generate_kernel_source(template, gear=env.gear, act_offset=env.sim.act_offset)
+    with pytest.raises(ValueError, match="implicit_contact must be True or False, got 'false'"):
+        make_env("hopper", num_envs=1, implicit_contact="false")
+
+
 def test_unsupported_topology_is_refused():
     b = newton.ModelBuilder()
     root, child = b.add_link(mass=1.0), b.add_link(mass=1.0)

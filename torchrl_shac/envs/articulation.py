@@ -479,7 +479,10 @@ class FeatherstoneStepper(SolverFeatherstone):
             or self.has_kinematic_bodies
             or self.descendant_free_distance_joint_indices is not None
         ):
-            raise NotImplementedError("FeatherstoneStepper supports plain trees with a FREE root only")
+            raise NotImplementedError(
+                "FeatherstoneStepper supports plain trees: no mimic joints, kinematic bodies, or free / distance "
+                "joints below the root; remove them from the model."
+            )
         self._cache: dict[str, wp.array] = {}
 
     def buf(self, name: str, shape: int, dtype, record: bool, zero: bool = False) -> wp.array:

@@ -46,7 +46,7 @@ Gradients flow to the action, the incoming state and the per-world parameters
 robot's constants are baked in and receive none.
 
 The generated source is written once per robot and setting under
-``$TORCHRL_SHAC_CACHE`` (default ``~/.cache/torchrl_shac/kernels``); Warp caches its binaries
+``$TORCHRL_SHAC_CACHE/kernels`` (default ``~/.cache/torchrl_shac/kernels``); Warp caches its binaries
 as usual.
 """
 
@@ -360,8 +360,12 @@ class _Model:
         self.upper = np.asarray(b.joint_limit_upper, dtype=np.float64)
         self.limit_ke = np.asarray(b.joint_limit_ke, dtype=np.float64)
         self.limit_kd = np.asarray(b.joint_limit_kd, dtype=np.float64)
-        if np.any(np.asarray(b.joint_target_ke)[6:] != 0) or np.any(np.asarray(b.joint_target_kd)[6:] != 0):
-            raise NotImplementedError("joint drive targets (target_ke/target_kd) are not supported")
+        first = 6 if self.kind[0][0] == "free" else 0  # a FREE root has no drive; any other dof might
+        if np.any(np.asarray(b.joint_target_ke)[first:] != 0) or np.any(np.asarray(b.joint_target_kd)[first:] != 0):
+            raise NotImplementedError(
+                "joint drive targets (builder.joint_target_ke / joint_target_kd) are not supported by the fused "
+                "solver: set them to 0 (actuate through the action and gear instead), or use solver='newton'."
+            )
         self.gear = [float(g) for g in gear]
         self.act_offset = int(act_offset)
         self.contacts = contact_points_from_shapes(b)
@@ -718,7 +722,11 @@ def _load_generated(source: str, tag: str, options: dict):
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
-    spec.loader.exec_module(module)
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        sys.modules.pop(name, None)  # no half-built module for a later call to find
+        raise
     return module
 
 

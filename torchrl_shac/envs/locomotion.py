@@ -182,7 +182,9 @@ class LocomotionEnv(WarpEnv):
             raise ValueError(
                 f"solver_options {unknown} are not options of solver={solver!r}; it takes {list(allowed)}."
             )
-        self.implicit_contact = bool(implicit_contact)
+        if not isinstance(implicit_contact, bool):
+            raise ValueError(f"implicit_contact must be True or False, got {implicit_contact!r}.")
+        self.implicit_contact = implicit_contact
         self.solver = solver
         self.solver_options = options
         super().__init__(**kwargs)
