@@ -292,3 +292,22 @@ def test_reproduce_paper_checks_its_arguments_first(capsys):
         with pytest.raises(SystemExit):
             mod.main(["--env", "cartpole_swingup", *argv])
         assert match in capsys.readouterr().err, argv
+
+
+def test_wrong_checkpoint_files_are_named_in_the_error(tmp_path):
+    from torchrl_shac.trainers.checkpoint import load_checkpoint, save_checkpoint
+
+    truncated = tmp_path / "truncated.pt"
+    save_checkpoint({"x": torch.zeros(100)}, truncated)
+    truncated.write_bytes(truncated.read_bytes()[:50])
+    with pytest.raises(ValueError, match=r"truncated\.pt is not a readable checkpoint"):
+        load_checkpoint(truncated)
+    tensor = tmp_path / "tensor.pt"
+    torch.save(torch.zeros(3), tensor)
+    with pytest.raises(ValueError, match=r"tensor\.pt holds a Tensor"):
+        load_checkpoint(tensor)
+    plain = tmp_path / "plain.pt"
+    save_checkpoint({"weight": torch.zeros(3)}, plain)
+    with pytest.raises(ValueError, match=r"plain\.pt is not a policy checkpoint.*best_policy\.pt"):
+        load_policy(plain)
+    assert not list(tmp_path.glob("*.tmp")), "no temporary file is left behind"

@@ -220,6 +220,34 @@ def test_asam_with_zero_rho_replays_bitwise(tmp_path):
     assert torch.equal(last_a["state", "joint_q"], last_b["state", "joint_q"])
 
 
+def test_asam_replays_the_action_noise_of_a_noisy_env(tmp_path):
+    """Training under NoisyActionTransform: SHAC-ASAM's second pass (rho = 0: the same weights) draws
+    the same executed-action noise as the first, and a checkpoint carries the noise generator."""
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_shac.envs import make_env
+    from torchrl_shac.transforms import NoisyActionTransform
+
+    def noisy_env():
+        return TransformedEnv(make_env("cartpole_swingup", num_envs=8, seed=0), NoisyActionTransform(0.3, seed=0))
+
+    trainer = SHACTrainer(_cfg(tmp_path, optimizer="asam", rho=0.0), env=noisy_env())
+    outs = []
+    original = trainer.window.rollout
+    trainer.window.rollout = lambda start: outs.append(original(start)) or outs[-1]
+    trainer.train_epoch()
+    (a, _), (b, _) = outs
+    assert torch.equal(a["action"], b["action"]) and torch.equal(a["next", "reward"], b["next", "reward"])
+    trainer.save()
+    state = torch.load(trainer.checkpoint_path, weights_only=False)["ranks"][0]["rng"]
+    assert "transform_0" in state, "the noise generator is checkpointed"
+    trainer.train_epoch()
+    resumed = SHACTrainer(_cfg(tmp_path, optimizer="asam", rho=0.0), env=noisy_env())
+    resumed.load_state_dict(torch.load(trainer.checkpoint_path, weights_only=False))
+    resumed.train_epoch()
+    assert torch.equal(_actor_vector(resumed), _actor_vector(trainer)), "the resumed run draws the same noise"
+
+
 def test_looksam_does_the_second_pass_every_k_epochs(tmp_path):
     trainer = SHACTrainer(_cfg(tmp_path, optimizer="looksam", looksam_k=3))
     n = []

@@ -200,6 +200,17 @@ class TestNoisyActionTransform:
         assert torch.equal(noisy["next", "observation"], base["next", "observation"])
         assert torch.equal(noisy["action"], torch.full((2, 5, 1), 1.7))
 
+    def test_clone_does_not_share_the_generator(self):
+        td = TensorDict(action=torch.zeros(8, 2), batch_size=[8])
+        t = NoisyActionTransform(0.5, seed=11)
+        first = t.inv(td)["action"]
+        ref = NoisyActionTransform(0.5, seed=11)
+        ref.inv(td)
+        c = t.clone()
+        c.set_seed(123)  # re-seeds the copy only
+        assert torch.equal(t.inv(td)["action"], ref.inv(td)["action"]), "the original's stream goes on untouched"
+        assert torch.equal(t.clone().inv(td)["action"], first), "a clone restarts from the seed"
+
     def test_seeded_determinism(self):
         td = TensorDict(action=torch.zeros(8, 2), batch_size=[8])
         a1 = NoisyActionTransform(0.5, seed=11).inv(td)["action"]

@@ -80,9 +80,13 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu") -> TensorD
 
     Raises:
         FileNotFoundError: if there is no checkpoint at ``path``.
-        ValueError: for a checkpoint of an unknown algorithm.
+        ValueError: for a file that is not a trainer's checkpoint, or one of an unknown algorithm.
     """
     ckpt = load_checkpoint(path, map_location="cpu")
+    missing = [k for k in ("config", "actor") if k not in ckpt]
+    if missing:
+        raise ValueError(f"{path} is not a policy checkpoint of this package (no {missing}); pass a "
+                         "checkpoints/best_policy.pt or checkpoints/last.pt written by a trainer.")
     algo = ckpt.get("algorithm", "shac")
     if algo == "shac":
         return load_shac_policy(path, device)

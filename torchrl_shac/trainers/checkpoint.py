@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -14,15 +16,31 @@ __all__ = ["save_checkpoint", "load_checkpoint", "rng_state", "set_rng_state"]
 
 
 def save_checkpoint(state: dict[str, Any], path: str | os.PathLike) -> Path:
-    """Write ``state`` with ``torch.save`` to a temporary file, then rename it over ``path``.
+    """Write ``state`` with ``torch.save`` to a temporary file, flush it to disk, then rename it
+    over ``path``.
 
-    A crash while writing never leaves a truncated checkpoint behind.
+    A process killed while writing never leaves a truncated checkpoint behind, nor (the file and
+    the directory are fsync'ed) does a machine that loses power after the rename; a failed write
+    removes its temporary file.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    with contextlib.suppress(OSError):  # not every file system lets a directory be fsync'ed
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
     return path
 
 
@@ -31,26 +49,44 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | 
 
     Raises:
         FileNotFoundError: with the path, if there is none.
+        ValueError: naming the path, if the file is not a checkpoint (unreadable, truncated, or not
+            a dict).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}; train first or pass resume=False.")
-    return torch.load(path, map_location=map_location, weights_only=False)
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as err:  # torch reports a truncated or foreign file without its path
+        raise ValueError(f"{path} is not a readable checkpoint ({type(err).__name__}: {err}); delete it to "
+                         "start over, or restore it from a copy.") from err
+    if not isinstance(state, dict):
+        raise ValueError(f"{path} holds a {type(state).__name__}, not a checkpoint dict written by save_checkpoint.")
+    return state
 
 
-def rng_state(device: torch.device, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+def rng_state(
+    device: torch.device, generator: torch.Generator | None = None, transforms: Sequence[Any] = ()
+) -> dict[str, torch.Tensor]:
     """The random state a run needs to continue bitwise: torch's CPU generator, ``generator``
-    (e.g. an env's own) if given, and on CUDA the device's default generator."""
+    (e.g. an env's own) if given, on CUDA the device's default generator, and the own generators
+    of ``transforms`` (e.g. :class:`~torchrl_shac.transforms.NoisyActionTransform`; one
+    ``transform_i`` entry each that has drawn)."""
     state = {"torch": torch.get_rng_state()}
     if generator is not None:
         state["env"] = generator.get_state()
     if device.type == "cuda":
         state["cuda"] = torch.cuda.get_rng_state(device)
+    for i, t in enumerate(transforms):
+        s = t._generator_state()
+        if s is not None:
+            state[f"transform_{i}"] = s
     return state
 
 
 def set_rng_state(
-    state: dict[str, torch.Tensor], device: torch.device, generator: torch.Generator | None = None
+    state: dict[str, torch.Tensor], device: torch.device, generator: torch.Generator | None = None,
+    transforms: Sequence[Any] = (),
 ) -> None:
     """Restore what :func:`rng_state` returned.
 
@@ -77,6 +113,14 @@ def set_rng_state(
         else:
             torch.cuda.manual_seed(_seed_from(state["torch"].cpu()))
             reseeded.append("torch's CUDA generator")
+    for i, t in enumerate(transforms):
+        saved = state.get(f"transform_{i}")
+        try:
+            t._set_generator_state(None if saved is None else saved.cpu())
+        except RuntimeError:  # another device type's state, or a user generator that has not drawn
+            if saved is not None and t._generator is not None:
+                t._generator.manual_seed(_seed_from(saved.cpu()))
+                reseeded.append(f"{type(t).__name__}'s generator")
     if reseeded:
         warnings.warn(
             f"the checkpoint's random state was saved on another device type; {' and '.join(reseeded)} "

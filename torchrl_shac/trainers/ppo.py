@@ -74,6 +74,7 @@ from torchrl_shac.trainers.config import RunConfig
 from torchrl_shac.trainers.loop import EpisodeTracker, TrainingLoop, make_logger
 from torchrl_shac.trainers.running_stats import RunningMeanStd
 from torchrl_shac.trainers.shac import OBS_NORM_KEY, evaluate_policy
+from torchrl_shac.transforms._seeding import own_generator_transforms
 
 __all__ = ["PPOConfig", "PPO_ENV_DEFAULTS", "PPOTrainer", "PPOPolicy", "load_ppo_policy"]
 
@@ -615,10 +616,10 @@ class PPOTrainer(TrainingLoop):
 
     # ------------------------------------------------------------------ checkpoints
     def _rng_state(self) -> dict[str, Any]:
-        return rng_state(self.device, getattr(self.env, "_generator", None))
+        return rng_state(self.device, getattr(self.env, "_generator", None), own_generator_transforms(self.env))
 
     def _set_rng_state(self, state: dict[str, Any]) -> None:
-        set_rng_state(state, self.device, getattr(self.env, "_generator", None))
+        set_rng_state(state, self.device, getattr(self.env, "_generator", None), own_generator_transforms(self.env))
 
     def _policy_state(self) -> dict[str, Any]:
         """What :func:`load_ppo_policy` needs (the ``best_policy.pt`` content)."""

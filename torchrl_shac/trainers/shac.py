@@ -51,6 +51,7 @@ from torchrl_shac.trainers.distributed import DistributedContext
 from torchrl_shac.trainers.loop import EpisodeTracker, TrainingLoop, make_logger
 from torchrl_shac.trainers.running_stats import RunningMeanStd
 from torchrl_shac.transforms import StandardObservationNorm
+from torchrl_shac.transforms._seeding import own_generator_transforms
 
 __all__ = ["SHACTrainer", "evaluate_policy"]
 
@@ -203,10 +204,10 @@ class SHACTrainer(TrainingLoop):
             t.scale.copy_(std)
 
     def _rng_state(self) -> dict[str, Any]:
-        return rng_state(self.device, _base_env(self.env)._generator)
+        return rng_state(self.device, _base_env(self.env)._generator, own_generator_transforms(self.env))
 
     def _set_rng_state(self, state: dict[str, Any]) -> None:
-        set_rng_state(state, self.device, _base_env(self.env)._generator)
+        set_rng_state(state, self.device, _base_env(self.env)._generator, own_generator_transforms(self.env))
 
     def _window_start(self) -> TensorDictBase:
         if self._carried is None:

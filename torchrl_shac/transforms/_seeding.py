@@ -6,7 +6,26 @@ import numbers
 
 import torch
 
-__all__ = ["OwnGenerator"]
+__all__ = ["OwnGenerator", "own_generator_transforms"]
+
+
+def own_generator_transforms(env) -> list[OwnGenerator]:
+    """The transforms of ``env`` (a ``TransformedEnv``, ``Compose`` included, or nested
+    ``TransformedEnv``s) that draw from their own generator, outermost first: what a trainer must
+    save and restore besides torch's and the env's generators to replay a window exactly."""
+    from torchrl.envs.transforms import Compose
+
+    found: list[OwnGenerator] = []
+    while env is not None and hasattr(env, "transform"):
+        stack = [env.transform]
+        while stack:
+            t = stack.pop(0)
+            if isinstance(t, Compose):
+                stack[:0] = list(t.transforms)
+            elif isinstance(t, OwnGenerator):
+                found.append(t)
+        env = getattr(env, "base_env", None)
+    return found
 
 
 class OwnGenerator:
@@ -50,6 +69,31 @@ class OwnGenerator:
         if self._generator is not None:
             self._generator.manual_seed(self._seed)
         return self._seed
+
+    def _generator_state(self) -> torch.Tensor | None:
+        """The generator's state (``None`` before its first draw: it then starts from the seed)."""
+        return None if self._generator is None else self._generator.get_state()
+
+    def _set_generator_state(self, state: torch.Tensor | None) -> None:
+        """Restore :meth:`_generator_state` (``None``: back to the start of the seed's stream)."""
+        if state is None:
+            if self._user_generator:
+                raise RuntimeError("cannot rewind a user generator to before its first draw")
+            self._generator = None
+        else:
+            if self._generator is None:  # e.g. a resumed run: create it where the env lives
+                parent = getattr(self, "parent", None)
+                device = getattr(parent, "device", None) or torch.device("cpu")
+                self._generator = torch.Generator(device=device)
+            self._generator.set_state(state.cpu())
+
+    def clone(self):
+        """``Transform.clone``, except that our own generator is not shared with the original (the
+        copy restarts from the seed on its first draw); a user generator stays shared."""
+        copy = super().clone()
+        if not copy._user_generator:
+            copy._generator = None
+        return copy
 
     def _get_generator(self, device: torch.device) -> torch.Generator:
         gen = self._generator

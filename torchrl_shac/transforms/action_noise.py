@@ -80,7 +80,12 @@ class NoisyActionTransform(OwnGenerator, Transform):
       :meth:`TransformedEnv.set_seed` seeds only the base env. It is created lazily on the
       device of the first action it noises (the env's device) and seeded with ``seed``; call
       :meth:`set_seed` to restart the stream. Several copies built with the same seed (e.g. the
-      workers of a :class:`~torchrl.envs.SerialEnv`) draw the same noise: give them different seeds.
+      workers of a :class:`~torchrl.envs.SerialEnv`) draw the same noise: give them different seeds
+      (under ``fork`` this includes ``seed=None``, drawn once in the parent). A ``clone()`` does not
+      share the generator: it restarts from the seed. The trainers save and restore this
+      generator with the others (checkpoints; SHAC-ASAM's second pass sees the same noise). Note
+      that ``TransformedEnv`` may hold a clone: change ``noise_strength`` through
+      ``env.transform``, not through the object you passed in.
     * Specs are left unchanged. ``low``/``high`` are explicit (default ``-1, 1``, the paper's
       box) rather than read from the parent's action spec, so the transform also works without
       an env (replay buffers, ``transform.inv(td)``); when attached to an env whose ``Bounded``
