@@ -34,22 +34,19 @@ from typing import Any
 from torchrl_shac.evaluation import plot_curves, robustness_study
 from torchrl_shac.evaluation.policies import load_policy
 from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sweep, summarize
+from torchrl_shac.trainers.config import _parse_value
 
 HERE = Path(__file__).resolve().parent
 
 
 def _same(value: Any, text: str) -> bool:
-    """Whether a config value (from ``summary.json``) is what the command-line ``text`` sets."""
-    if isinstance(value, bool):
-        return text.lower() in ("1", "true", "yes", "on") if value else text.lower() in ("0", "false", "no", "off")
-    if isinstance(value, (int, float)):
-        try:
-            return float(text) == float(value)
-        except ValueError:
-            return False
-    if isinstance(value, (list, tuple)):
-        return [str(x) for x in value] == text.replace(",", " ").split()
-    return str(value) == text
+    """Whether a config value (from ``summary.json``) is what the command-line ``text`` sets, parsed
+    as the trainers' CLI parses it (``config_from_args``)."""
+    value = tuple(value) if isinstance(value, list) else value  # JSON turned the tuples into lists
+    try:
+        return _parse_value(text, value) == value
+    except (ValueError, TypeError, argparse.ArgumentTypeError):  # not a value of that field's type
+        return False
 
 
 def finished(out: Path, args: list[str] | None = None) -> dict | None:

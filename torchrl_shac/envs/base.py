@@ -427,9 +427,7 @@ class WarpEnv(EnvBase):
             if s.shape != (self.num_envs, d):
                 raise ValueError(f"('state', {k!r}) must have shape [{self.num_envs}, {d}], got {tuple(s.shape)}.")
         for k, v in zip(self._nominal_params, params, strict=True):
-            if v.shape != (self.num_envs,):
-                raise ValueError(f"('params', {k!r}) must have shape [{self.num_envs}], got {tuple(v.shape)}; "
-                                 "set per-world values with env.set_physics_params() or PhysicsVariation.")
+            self._check_param_shape(k, v)
         inputs = (action, *states, *params)
         grad_path = self.requires_grad and torch.is_grad_enabled() and any(t.requires_grad for t in inputs)
         if grad_path:
@@ -553,12 +551,14 @@ class WarpEnv(EnvBase):
             device=dev,
         )
 
+    def _check_param_shape(self, name: str, value: torch.Tensor) -> None:
+        if value.shape != (self.num_envs,):
+            raise ValueError(f"('params', {name!r}) must have shape [{self.num_envs}], got {tuple(value.shape)}; "
+                             "set per-world values with env.set_physics_params() or PhysicsVariation.")
+
     def _validated_param(self, name: str, value: torch.Tensor) -> torch.Tensor:
         value = torch.as_tensor(value, device=self.device)
-        if value.shape != (self.num_envs,):
-            raise ValueError(
-                f"('params', {name!r}) must have shape [{self.num_envs}], got {tuple(value.shape)}."
-            )
+        self._check_param_shape(name, value)
         return value if value.dtype == torch.float32 else value.to(torch.float32)
 
     # ------------------------------------------------------------------ helpers for subclasses

@@ -198,14 +198,14 @@ def degradation(results: Mapping[str, Any]) -> dict[str, dict[str, float]]:
         {'noise_max': -0.5, 'friction_worst': -0.2, 'contact_mean': -0.15, 'contact_worst': -0.3}
     """
     nominal = _nominal(results)
+    levels = results["noise_levels"]
+    lo, hi = _noise_ends(levels) if len(levels) > 1 else (None, None)  # one level: nothing to compare
     out: dict[str, dict[str, float]] = {}
     for algo, e in results["algorithms"].items():
         d: dict[str, float] = {}
         noise = e["noise"]["mean"]
-        if len(noise) > 1:
-            lo, hi = _noise_ends(results["noise_levels"])
-            if noise[lo]:
-                d["noise_max"] = noise[hi] / noise[lo] - 1.0
+        if lo is not None and noise[lo]:
+            d["noise_max"] = noise[hi] / noise[lo] - 1.0
         if "friction" in e and results.get("friction") and "contact_mu" in nominal:
             f = e["friction"]["mean"]
             ref = f[_nearest(results["friction"], nominal["contact_mu"])]

@@ -127,7 +127,7 @@ class SAM(torch.optim.Optimizer):
             RuntimeError: If no parameter has a gradient, or if the parameters are still perturbed
                 by an earlier ``first_step()`` (its ``theta`` would be lost).
         """
-        if any("old_p" in self.state.get(p, {}) for g in self.param_groups for p in g["params"]):
+        if self._perturbed():
             raise RuntimeError(
                 f"{type(self).__name__}.first_step() called while an earlier first_step() is still applied: "
                 "call second_step() (update) or restore() (drop it) first."
@@ -175,9 +175,12 @@ class SAM(torch.optim.Optimizer):
         """
         self._restore("restore")
 
+    def _perturbed(self) -> list[Tensor]:
+        """The parameters moved by a :meth:`first_step` not yet undone (they hold ``old_p``)."""
+        return [p for g in self.param_groups for p in g["params"] if "old_p" in self.state.get(p, {})]
+
     def _restore(self, caller: str) -> None:
-        params = (p for g in self.param_groups for p in g["params"])
-        perturbed = [p for p in params if "old_p" in self.state.get(p, {})]
+        perturbed = self._perturbed()
         if not perturbed:
             raise RuntimeError(f"{type(self).__name__}.{caller}() called without a preceding first_step().")
         for p in perturbed:

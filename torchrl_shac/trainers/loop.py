@@ -200,10 +200,11 @@ class TrainingLoop:
         return bool(flag.item())
 
     def _drop_logs_after_checkpoint(self) -> None:
-        """On resume, remove the CSV logger's rows of steps after the checkpoint's ``env_steps``:
-        a run killed between two checkpoints logged epochs that the resumed run repeats, and its
-        CSVs would hold them twice. A row cut off by the kill (no newline, not ``step,value``) goes
-        too. Other loggers (TensorBoard, wandb) keep what they wrote."""
+        """Remove the CSV logger's rows of steps after ``env_steps`` (the checkpoint's on resume, 0
+        on a fresh start): a run killed between two checkpoints logged epochs that the resumed run
+        repeats, and its CSVs would hold them twice (a fresh start, every earlier row). A row cut
+        off by the kill (no newline, not ``step,value``) goes too. Other loggers (TensorBoard,
+        wandb) keep what they wrote."""
         from torchrl.record.loggers.csv import CSVLogger
 
         if not isinstance(self.logger, CSVLogger) or not self.dist.is_main:

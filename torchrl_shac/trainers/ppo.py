@@ -82,10 +82,10 @@ HIDDEN_KEY = "hidden"
 
 
 # ---------------------------------------------------------------------------------------------- config
-
 def _is_number(v: Any) -> bool:
     """A real number that is not a bool (``True`` would pass as 1)."""
     return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
 
 @dataclass
 class PPOConfig(RunConfig):
