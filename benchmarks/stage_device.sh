@@ -11,9 +11,11 @@
 #   .warp-cache            the fused Ant and Humanoid kernels compiled for sm_90 (no NVRTC on the device).
 # Then N calls back to back (the machine is released after 30 s idle; if a call says the machine was
 # taken back, start again from call 1). It prints them; the first is
-#   carry [".device-wheels/p1", ".warp-cache"]:  mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/
+#   carry [".device-wheels/p1"]:  mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/
 # the middle ones `test -d /tmp/dw && cp .device-wheels/pK/* /tmp/dw/` (the test fails at once on a fresh
-# machine, i.e. after a take-back), the last, carrying pN: `test -d /tmp/dw && cp .device-wheels/pN/*
+# machine, i.e. after a take-back), the last, carrying pN and .warp-cache (pN holds the rest of the
+# wheel, so it is the smallest part and keeps room for the cache as the tracked tree grows over the
+# sessions; session 15's tree no longer fitted beside p1 and the cache): `test -d /tmp/dw && cp .device-wheels/pN/*
 # /tmp/dw/ && bash /tmp/dw/install.sh && <work>`, with, in every call that runs code:
 #   export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=$PWD/.warp-cache PYTHONUNBUFFERED=1
 # Anything a later session needs (checkpoints to resume, policies to evaluate) must come back through
@@ -22,7 +24,7 @@ set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 MiB=1048576
 tree=$(git ls-files -z | du -cb --files0-from=- | tail -1 | cut -f1)
-part_mib=${PART_MIB:-$(( (62 * MiB - tree - 7 * MiB) / MiB ))}  # room for .warp-cache (~6 MiB) in call 1
+part_mib=${PART_MIB:-$(( (62 * MiB - tree - 7 * MiB) / MiB ))}  # room for .warp-cache (~6 MiB) in one call
 [ "$part_mib" -ge 8 ] || { echo "the tracked tree ($((tree / MiB)) MiB) leaves no room for the wheels" >&2; exit 1; }
 bash ../shared/tools/stage-device-wheels.sh
 cd .device-wheels
@@ -35,12 +37,12 @@ split -b "${part_mib}M" -d "$whl" "$whl.part." && rm "$whl"
 n=0; for part in "$whl".part.*; do n=$((n + 1)); mkdir -p "p$n"; mv "$part" "p$n/"; done
 mv small/* "p$n/" && rmdir small
 cd ..
-rm -rf .warp-cache  # only the current kernels: call 1 carries it beside p1
+rm -rf .warp-cache  # only the current kernels: the last call carries it beside pN
 "${PYTHON:-python}" benchmarks/precompile_cuda.py --envs ant humanoid --arch 90 --cache .warp-cache
 echo "tree $((tree / MiB)) MiB; parts of $part_mib MiB:"; du -sh .device-wheels/p* .warp-cache
-echo "call 1: carry [\".device-wheels/p1\", \".warp-cache\"]: mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/"
+echo "call 1: carry [\".device-wheels/p1\"]: mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/"
 for k in $(seq 2 $((n - 1))); do
   echo "call $k: carry [\".device-wheels/p$k\"]: test -d /tmp/dw && cp .device-wheels/p$k/* /tmp/dw/"
 done
-echo "call $n: carry [\".device-wheels/p$n\"]: test -d /tmp/dw && cp .device-wheels/p$n/* /tmp/dw/ && bash /tmp/dw/install.sh && <work>"
+echo "call $n: carry [\".device-wheels/p$n\", \".warp-cache\"]: test -d /tmp/dw && cp .device-wheels/p$n/* /tmp/dw/ && bash /tmp/dw/install.sh && <work>"
 echo "every call that runs code: export PYTHONPATH=/tmp/site:\$PWD WARP_CACHE_PATH=\$PWD/.warp-cache PYTHONUNBUFFERED=1"
