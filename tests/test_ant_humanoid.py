@@ -161,9 +161,23 @@ def test_termination_and_reward_at_start(name):
     state = {k: out["state", k] for k in env.state_keys}
     assert env._compute_terminated(low, state).all()
     assert not env._compute_terminated(obs, state).any()
-    if name == "humanoid":  # DiffRL's invalid-value reset
+    if name == "humanoid":  # DiffRL's invalid-value reset: like a non-finite world, reward 0
         bad = dict(state, joint_qd=torch.full_like(state["joint_qd"], 2e6))
-        assert env._compute_terminated(obs, bad).all()
+        assert env._invalid_state(bad).all() and not env._invalid_state(state).any()
+        assert not env._compute_terminated(obs, bad).any(), "the rule is the invalid-state reset's, not a termination"
+
+
+def test_humanoid_invalid_state_is_reset_with_reward_zero_without_early_termination():
+    env = make_test_env("humanoid", stochastic_init=False, early_termination=False)
+    td = env.reset()
+    td["action"] = torch.zeros(2, env.action_dim)
+    td["state", "joint_qd"][0] = 2e6  # world 0 exploded (finite, but beyond DiffRL's 1e6)
+    before = env.num_nonfinite_resets
+    out = env.step(td)["next"]
+    assert out["terminated"][:, 0].tolist() == [True, False]
+    assert out["reward"][0, 0].item() == 0.0 and out["reward"][1, 0].item() != 0.0
+    assert (out["observation"][0] == 0).all()
+    assert env.num_nonfinite_resets == before + 1
 
 
 def test_contact_supports_weight_and_params_are_per_world():

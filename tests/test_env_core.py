@@ -44,11 +44,22 @@ def test_registry_and_specs():
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"num_envs": 0}, "num_envs"), ({"device": "tpu"}, "device"), ({"episode_length": 0}, "episode_length")],
+    [({"num_envs": 0}, "num_envs"), ({"device": "tpu"}, "device"), ({"episode_length": 0}, "episode_length"),
+     ({"requires_grad": "false"}, "requires_grad must be True or False"),
+     ({"early_termination": 0}, "early_termination must be True or False"),
+     ({"stochastic_init": None}, "stochastic_init must be True or False"),
+     ({"seed": "1"}, "seed must be an int or None"), ({"seed": 1.5}, "seed must be an int or None")],
 )
 def test_bad_arguments_name_the_argument(kwargs, match):
     with pytest.raises(ValueError, match=match):
         _env(**kwargs)
+
+
+def test_a_numpy_integer_seed_is_an_int_seed():
+    import numpy as np
+
+    a, b = _env(seed=np.int64(3)).reset(), _env(seed=3).reset()
+    torch.testing.assert_close(a["state", "joint_q"], b["state", "joint_q"])
 
 
 def test_step_checks_the_shapes_of_state_and_params():

@@ -58,10 +58,20 @@ def test_noise_sweep_zero_noise_equals_plain_evaluation(trained):
 def test_physics_sweep_grid_shape_and_effect(trained):
     _, path = trained
     policy = load_policy(path)
-    out = physics_sweep("cartpole_swingup", policy, {"gravity": [0.0, 9.81], "pole_mass": [5.0, 10.0, 20.0]},
-                        rollouts=2, max_steps=20)
+    grid = {"gravity": [0.0, 9.81], "pole_mass": [5.0, 10.0, 20.0]}
+    out = physics_sweep("cartpole_swingup", policy, grid, rollouts=2, max_steps=20)
     assert out.shape == (2, 3, 2)
     assert not torch.allclose(out[0], out[1])
+    # each cell is the plain evaluation of the env at that cell's parameters (the axes are not
+    # swapped): without initial-state noise every rollout of a cell is the same episode
+    fixed = physics_sweep("cartpole_swingup", policy, grid, rollouts=2, max_steps=20,
+                          env_kwargs={"stochastic_init": False})
+    for i in range(2):
+        for j in range(3):
+            env = make_env("cartpole_swingup", num_envs=2, requires_grad=False, stochastic_init=False)
+            env.set_physics_params(gravity=grid["gravity"][i], pole_mass=grid["pole_mass"][j])
+            torch.testing.assert_close(fixed[i, j], evaluate_policy(env, policy, max_steps=20), msg=str((i, j)))
+    assert len({round(v, 3) for v in fixed[..., 0].flatten().tolist()}) == 6, "the six cells differ"
     with pytest.raises(ValueError, match="contact_mu"):
         physics_sweep("cartpole_swingup", policy, {"contact_mu": [0.5]}, rollouts=1, max_steps=2)
 
@@ -254,6 +264,45 @@ def test_cli_collects_the_paths_of_a_repeated_label(monkeypatch, tmp_path):
 def test_sharpness_rejects_a_nan_radius():
     with pytest.raises(ValueError, match="rho must be a finite float >= 0"):
         policy_sharpness("cartpole_swingup", None, rho=float("nan"))
+
+
+def test_sharpness_checks_its_arguments(trained):
+    _, path = trained
+    policy = load_policy(path)
+    with pytest.raises(ValueError, match="eta must be > 0 with adaptive=True"):
+        policy_sharpness("cartpole_swingup", policy, eta=0.0)
+    with pytest.raises(ValueError, match="horizon must be an int >= 1"):
+        policy_sharpness("cartpole_swingup", policy, horizon=0)
+    with pytest.raises(ValueError, match="ascent_steps must be an int >= 0"):
+        policy_sharpness("cartpole_swingup", policy, ascent_steps=-1)
+    with pytest.raises(ValueError, match=r"env_kwargs must not set \['requires_grad', 'seed'\]"):
+        policy_sharpness("cartpole_swingup", policy, env_kwargs={"seed": 3, "requires_grad": False})
+    with pytest.raises(ValueError, match="policy must have an `actor` module"):
+        policy_sharpness("cartpole_swingup", policy.actor)
+
+
+def test_sharpness_window_counts_rewards_up_to_the_episode_end(trained):
+    """A world's rewards after its episode ended inside the window do not count (as in evaluate_policy)."""
+    _, path = trained
+    policy = load_policy(path)
+    kw = dict(rho=0.0, warmup=0, num_envs=4, num_random=0, ascent_steps=0, env_kwargs={"episode_length": 5})
+    full = policy_sharpness("cartpole_swingup", policy, horizon=5, **kw)["base_loss"]
+    longer = policy_sharpness("cartpole_swingup", policy, horizon=9, **kw)["base_loss"]
+    assert longer == pytest.approx(full * 5 / 9, rel=1e-5)
+
+
+def test_evaluate_policy_counts_the_first_episode_only(trained):
+    _, path = trained
+    policy = load_policy(path)
+    ret = evaluate_policy(make_env("cartpole_swingup", num_envs=3, seed=4, episode_length=3, requires_grad=False),
+                          policy, max_steps=10)
+    env = make_env("cartpole_swingup", num_envs=3, seed=4, episode_length=3, requires_grad=False)
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        roll = env.rollout(3, policy, break_when_any_done=False)
+    assert roll["next", "done"][:, -1].all()
+    torch.testing.assert_close(ret, roll["next", "reward"].sum((1, 2)))
 
 
 def _reproduce_paper_module():

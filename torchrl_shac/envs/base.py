@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import numbers
 import os
 from collections.abc import Mapping, Sequence
 
@@ -122,14 +123,20 @@ class WarpEnv(EnvBase):
         episode_length = self.default_episode_length if episode_length is None else episode_length
         if isinstance(episode_length, bool) or not isinstance(episode_length, int) or episode_length < 1:
             raise ValueError(f"episode_length must be a positive int, got {episode_length!r}.")
+        for name, flag in (("requires_grad", requires_grad), ("early_termination", early_termination),
+                           ("stochastic_init", stochastic_init)):
+            if not isinstance(flag, bool):  # bool("false") would be True
+                raise ValueError(f"{name} must be True or False, got {flag!r}.")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral)):
+            raise ValueError(f"seed must be an int or None, got {seed!r}.")
         dev = _resolve_device(device)
         _init_warp()
         super().__init__(device=dev, batch_size=torch.Size([num_envs]))
         self.num_envs = num_envs
-        self.requires_grad = bool(requires_grad)
+        self.requires_grad = requires_grad
         self.episode_length = episode_length
-        self.early_termination = bool(early_termination)
-        self.stochastic_init = bool(stochastic_init)
+        self.early_termination = early_termination
+        self.stochastic_init = stochastic_init
         self.wp_device = wp.device_from_torch(dev)
         # counters live on the device (no sync per step); read them through the properties
         self._nonfinite_resets = torch.zeros((), dtype=torch.int64, device=dev)
@@ -210,6 +217,15 @@ class WarpEnv(EnvBase):
     def _compute_terminated(self, obs: torch.Tensor, state: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Early termination ``[num_envs]`` bool (only used when ``early_termination``)."""
         return torch.zeros(obs.shape[0], dtype=torch.bool, device=obs.device)
+
+    def _invalid_state(self, state: Mapping[str, torch.Tensor]) -> torch.Tensor | None:
+        """Worlds ``[num_envs]`` whose finite next state is still unusable (e.g. exploded), or ``None``.
+
+        They are treated like a non-finite state, whatever ``early_termination``: reward and
+        observation 0, state kept from before the step, terminated, counted in
+        :attr:`num_nonfinite_resets`.
+        """
+        return None
 
     # ------------------------------------------------------------------ public API
     @property
@@ -438,6 +454,9 @@ class WarpEnv(EnvBase):
         n_state = len(self._state_dims)
         next_state = dict(zip(self._state_dims, outs[:n_state], strict=True))
         aux = dict(zip(self._aux_dims, outs[n_state:], strict=True))
+        invalid = self._invalid_state(next_state)
+        if invalid is not None:
+            ok = ok & ~invalid
         # no host sync on the hot path: the masks are applied unconditionally (cheap, elementwise)
         keep = ok.unsqueeze(-1)
         next_state = {k: torch.where(keep, v, s.detach()) for (k, v), s in zip(next_state.items(), states, strict=True)}

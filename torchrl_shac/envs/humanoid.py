@@ -53,8 +53,9 @@ class HumanoidEnv(LocomotionEnv):
       torso-origin linear velocity, computed from Newton's COM velocity).
     * Reward: ``v_x + 0.1 up_z + heading + h_rew - 0.002 |a|^2`` with ``d = clip(height - 0.84,
       -1, 0.1)``, ``h_rew = -200 d^2`` if ``d < 0`` else ``10 d``; target ``(200, 0, 0)``.
-    * Termination: torso height below 0.74, or any ``|joint_q|``/``|joint_qd|`` above ``1e6``
-      (DiffRL's invalid-value reset; non-finite worlds are handled by the base class).
+    * Termination: torso height below 0.74. A world with any ``|joint_q|``/``|joint_qd|`` above
+      ``1e6`` is reset with reward 0 like a non-finite one (DiffRL's invalid-value reset), whatever
+      ``early_termination``, and counted in ``num_nonfinite_resets``.
     """
 
     mjcf_path = newton_asset("nv_humanoid.xml")
@@ -106,5 +107,8 @@ class HumanoidEnv(LocomotionEnv):
         )
 
     def _compute_terminated(self, obs, state):
-        big = (state["joint_q"].abs() > 1e6).any(-1) | (state["joint_qd"].abs() > 1e6).any(-1)
-        return (obs[:, 0] < self.termination_height) | big
+        return obs[:, 0] < self.termination_height
+
+    def _invalid_state(self, state):
+        # DiffRL resets such a world with reward 0, as a NaN one
+        return (state["joint_q"].abs() > 1e6).any(-1) | (state["joint_qd"].abs() > 1e6).any(-1)

@@ -1,9 +1,11 @@
 """A measured sharpness of a policy: how much its short-horizon loss rises in a rho-ball of weights.
 
-The loss is the SHAC actor objective without critic (so that SHAC, SHAC-ASAM and PPO policies are
-measured alike): ``L(theta) = -1/(N h) sum_{i,t} r_t^i`` of the deterministic policy over ``h``
-steps from fixed start states (reached by a warm-up under the unperturbed policy), with fixed
-initial-state noise. The neighbourhood is ASAM's: ``||T^{-1} eps||_2 <= rho`` with
+The loss is the SHAC actor objective without critic and without discount (so that SHAC,
+SHAC-ASAM and PPO policies are measured alike): ``L(theta) = -1/(N h) sum_{i,t} r_t^i`` of the
+deterministic policy over ``h`` steps from fixed start states (reached by a warm-up under the
+unperturbed policy, which resets the worlds whose episode ends), a world's rewards counting up to
+the end of its episode inside the window (as in :func:`~torchrl_shac.trainers.evaluate_policy`).
+The neighbourhood is ASAM's: ``||T^{-1} eps||_2 <= rho`` with
 ``T = diag(|theta| + eta)`` (``adaptive=True``) or ``T = I``.
 
 * *random*: ``eps = rho T u / ||u||`` for ``u ~ N(0, I)``; the mean and the worst increase over
@@ -16,6 +18,7 @@ initial-state noise. The neighbourhood is ASAM's: ``||T^{-1} eps||_2 <= rho`` wi
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import torch
@@ -30,11 +33,19 @@ __all__ = ["policy_sharpness"]
 def _window_loss(env, policy, start: TensorDictBase, horizon: int) -> torch.Tensor:
     td = start.clone(False)
     total = 0.0
+    alive = torch.ones(env.batch_size, dtype=torch.bool, device=env.device)
     for _ in range(horizon):
         td = env.step(policy(td))
-        total = total + td["next", "reward"].mean()
+        reward = td["next", "reward"].squeeze(-1)
+        total = total + torch.where(alive, reward, torch.zeros_like(reward)).mean()
+        alive = alive & ~td["next", "done"].squeeze(-1)  # a fallen body's rewards after its episode end don't count
         td = step_mdp(td)
     return -total / horizon
+
+
+def _check_count(name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}.")
 
 
 def policy_sharpness(
@@ -52,45 +63,68 @@ def policy_sharpness(
     device: str | torch.device = "cpu",
     seed: int = 0,
     env_kwargs: dict[str, Any] | None = None,
-) -> dict[str, float]:
+) -> dict[str, float | bool]:
     """Sharpness of ``policy`` (the parameters of ``policy.actor`` are perturbed, then restored).
 
     Keyword Args:
         rho: radius of the (adaptive) ball.
         adaptive: ASAM's scale-invariant ball (``True``) or SAM's Euclidean ball.
-        eta: ASAM's offset in ``T = |theta| + eta``.
+        eta: ASAM's offset in ``T = |theta| + eta`` (> 0 with ``adaptive``: a zero weight would get
+            a zero scale).
         horizon: window length of the loss.
         warmup: steps under the unperturbed policy before the window (on-policy start states).
         num_envs: worlds in the window.
         num_random: random directions.
         ascent_steps: projected gradient-ascent refinements of the adversarial direction.
-        device, seed, env_kwargs: where and how the env is built.
+        device, seed, env_kwargs: where and how the env is built (``env_kwargs`` must not set
+            ``num_envs``, ``device``, ``seed`` or ``requires_grad``: the measurement sets them).
+            ``policy`` is moved to the env's device.
 
     Returns:
         ``base_loss``, ``random_mean_increase``, ``random_worst_increase``,
-        ``adversarial_increase`` (all in loss units: negative mean reward per step).
+        ``adversarial_increase`` (all in loss units: negative mean reward per step), and the
+        ``rho`` and ``adaptive`` used. A ``RuntimeWarning`` says so if worlds were reset for a
+        non-finite state or gradient during the measurement (their reward counts as 0).
 
     Examples:
         >>> from torchrl_shac.modules import make_shac_actor
         >>> from torchrl_shac.evaluation.policies import NormalizedPolicy
         >>> import torch
-        >>> policy = NormalizedPolicy(make_shac_actor(5, 1, (8,)), torch.zeros(5), torch.ones(5))
+        >>> from torchrl_shac.trainers.shac import OBS_NORM_KEY
+        >>> actor = make_shac_actor(5, 1, (8,), obs_key=OBS_NORM_KEY)
+        >>> policy = NormalizedPolicy(actor, torch.zeros(5), torch.ones(5))
         >>> out = policy_sharpness("cartpole_swingup", policy, rho=0.1, horizon=4, warmup=2, num_envs=4,
         ...                        num_random=2, ascent_steps=1)
         >>> sorted(out)
         ['adaptive', 'adversarial_increase', 'base_loss', 'random_mean_increase', 'random_worst_increase', 'rho']
     """
     for name, v in (("rho", rho), ("eta", eta)):
-        if not (math.isfinite(v) and v >= 0):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
             raise ValueError(f"{name} must be a finite float >= 0, got {v!r}.")
-    env = make_env(env_name, num_envs=num_envs, device=device, seed=seed, **(env_kwargs or {}))
+    if adaptive and eta == 0:
+        raise ValueError("eta must be > 0 with adaptive=True (T = |theta| + eta is 0 at a zero weight); "
+                         "pass e.g. eta=0.01, or adaptive=False.")
+    _check_count("horizon", horizon, 1)
+    _check_count("num_envs", num_envs, 1)
+    for name, v in (("warmup", warmup), ("num_random", num_random), ("ascent_steps", ascent_steps)):
+        _check_count(name, v, 0)
+    reserved = sorted({"num_envs", "device", "seed", "requires_grad"} & set(env_kwargs or {}))
+    if reserved:
+        raise ValueError(f"env_kwargs must not set {reserved}: pass num_envs, device and seed as arguments of "
+                         "policy_sharpness; requires_grad is always True (the adversarial direction needs it).")
+    actor = getattr(policy, "actor", None)
+    if not isinstance(actor, torch.nn.Module) or not any(p.requires_grad for p in actor.parameters()):
+        raise ValueError("policy must have an `actor` module with trainable parameters (e.g. a NormalizedPolicy "
+                         "from torchrl_shac.evaluation.load_policy).")
+    env = make_env(env_name, num_envs=num_envs, device=device, seed=seed, requires_grad=True, **(env_kwargs or {}))
     policy = policy.to(env.device)
-    params = [p for p in policy.actor.parameters()]
+    params = [p for p in actor.parameters() if p.requires_grad]
     with torch.no_grad():
         start = env.reset()
         for _ in range(warmup):
-            start = step_mdp(env.step(policy(start)))
+            start = env.reset_done(step_mdp(env.step(policy(start))))
         start = start.detach()
+    nonfinite = env.num_nonfinite_resets, env.num_nonfinite_grads
     original = [p.detach().clone() for p in params]
     scale = [(o.abs() + eta) if adaptive else torch.ones_like(o) for o in original]
 
@@ -98,8 +132,7 @@ def policy_sharpness(
         with torch.no_grad():
             for p, o, e in zip(params, original, eps or [None] * len(params), strict=True):
                 p.copy_(o if e is None else o + e)
-        env.set_seed(seed + 1)  # the same initial-state noise for every evaluation
-        with torch.set_grad_enabled(grad):
+        with torch.set_grad_enabled(grad):  # the window resets nothing: every evaluation replays the same start
             loss = _window_loss(env, policy, start, horizon)
             grads = torch.autograd.grad(loss, params, allow_unused=True) if grad else None
         if grads is not None:
@@ -109,8 +142,8 @@ def policy_sharpness(
 
     def project(direction: list[torch.Tensor]) -> list[torch.Tensor]:
         """``rho T d / ||d||``, i.e. a point on the ball's surface along T-scaled ``d``."""
-        norm = torch.sqrt(sum((d**2).sum() for d in direction)).clamp_min(1e-12)
-        return [rho * t * d / norm for t, d in zip(scale, direction, strict=True)]
+        norm = torch.sqrt(sum((d.double() ** 2).sum() for d in direction)).clamp_min(1e-12)  # no float32 overflow
+        return [(rho * t * d.double() / norm).to(d.dtype) for t, d in zip(scale, direction, strict=True)]
 
     try:
         base, g = loss_at(None, grad=True)
@@ -124,16 +157,24 @@ def policy_sharpness(
         for _ in range(ascent_steps):
             _, g = loss_at(eps, grad=True)
             # ascend in the scaled coordinates eps~ = T^-1 eps, then back onto the sphere ||eps~|| = rho
-            norm_tg = torch.sqrt(sum(((t * gj) ** 2).sum() for t, gj in zip(scale, g, strict=True))).clamp_min(1e-12)
-            tilde = [e / t + rho * t * gi / norm_tg for e, t, gi in zip(eps, scale, g, strict=True)]
+            norm_tg = torch.sqrt(sum(((t * gj).double() ** 2).sum() for t, gj in zip(scale, g, strict=True)))
+            norm_tg = norm_tg.clamp_min(1e-12)
+            tilde = [e / t + (rho * t * gi.double() / norm_tg).to(gi.dtype)
+                     for e, t, gi in zip(eps, scale, g, strict=True)]
             candidate = project(tilde)
             value, _ = loss_at(candidate)
-            if value > adv:
-                adv, eps = value, candidate
+            if not value > adv:
+                break  # the next step would recompute the same gradient and candidate
+            adv, eps = value, candidate
     finally:
         with torch.no_grad():
             for p, o in zip(params, original, strict=True):
                 p.copy_(o)
+    resets, grads = env.num_nonfinite_resets - nonfinite[0], env.num_nonfinite_grads - nonfinite[1]
+    if resets or grads:
+        warnings.warn(f"policy_sharpness: {resets} world steps were reset for a non-finite state and {grads} "
+                      "gradients were zeroed during the measurement; those worlds' rewards count as 0, so the "
+                      "increases understate or overstate the sharpness.", RuntimeWarning, stacklevel=2)
     return {
         "base_loss": base,
         "random_mean_increase": sum(increases) / max(len(increases), 1),
