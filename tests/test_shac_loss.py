@@ -115,7 +115,8 @@ def test_set_keys_with_nested_keys():
     out = loss(td)
     assert ("agent", "vt") in td.keys(True)
     assert ("next", "agent", "reward") in loss.in_keys
-    assert torch.isfinite(out["loss_actor"])
+    # the renamed reward is the one read: V' = 2 bootstraps the window's end
+    assert out["loss_actor"].item() == pytest.approx(-(1.0 + GAMMA * 2.0 + GAMMA**2 * 2.0) / 2, rel=1e-6)
     with pytest.raises(ValueError):
         loss.set_keys(no_such_key="x")
 
@@ -166,10 +167,6 @@ def test_reduction_none_gives_per_world_losses():
     torch.testing.assert_close(out["loss_actor"], torch.tensor([-1.0, -2.0]))
 
 
-if __name__ == "__main__":
-    pytest.main([__file__, "-q"])
-
-
 def test_actor_objective_matches_the_step_by_step_recursion_on_random_episode_ends():
     loss = _loss()
     g = torch.Generator().manual_seed(0)
@@ -190,3 +187,115 @@ def test_actor_objective_matches_the_step_by_step_recursion_on_random_episode_en
             total = total + torch.where(done[:, t], GAMMA * disc * v[:, t], 0.0)
         disc = torch.where(done[:, t], 1.0, disc * GAMMA)
     torch.testing.assert_close(got, (-total.squeeze(-1) / h).mean(), rtol=1e-5, atol=1e-6)
+
+
+def _linear_loss(w):
+    critic_net = torch.nn.Linear(3, 1, bias=False)
+    with torch.no_grad():
+        critic_net.weight.copy_(torch.tensor([w]))
+    actor = TensorDictModule(torch.nn.Linear(3, 1), in_keys=["observation"], out_keys=["action"])
+    critic = TensorDictModule(critic_net, in_keys=["observation"], out_keys=["state_value"])
+    loss = SHACLoss(actor, critic)
+    loss.make_value_estimator(ValueEstimators.TDLambda, gamma=GAMMA, lmbda=0.5)
+    return loss
+
+
+def test_the_actor_loss_bootstraps_through_the_pre_reset_next_observation():
+    """d loss / d s'_t = -gamma g_t w / (n h) at a truncation and at the window's end, 0 elsewhere."""
+    w = [0.5, -1.0, 2.0]
+    loss = _linear_loss(w)
+    n, h = 2, 4
+    done = [[False, True, False, False], [False, True, False, False]]
+    term = [[False, True, False, False], [False, False, False, False]]  # world 0 terminates, world 1 truncates
+    td = _rollout([[1.0] * h] * n, done, term)
+    td["observation"] = torch.randn(n, h, 3)
+    next_obs = torch.randn(n, h, 3, requires_grad=True)
+    td["next", "observation"] = next_obs
+    loss.loss_actor(td).backward()
+    # g_t restarts after each episode end: t = 0, 1, 2, 3 -> 1, gamma, 1, gamma
+    coeff = torch.zeros(n, h)
+    coeff[0, 3] = GAMMA * GAMMA  # world 0: the terminated step (t=1) does not bootstrap
+    coeff[1, 1] = GAMMA * GAMMA  # world 1: the truncation bootstraps from its pre-reset observation
+    coeff[1, 3] = GAMMA * GAMMA
+    expected = -coeff.unsqueeze(-1) * torch.tensor(w) / (n * h)
+    torch.testing.assert_close(next_obs.grad, expected)
+
+
+def test_actor_uses_the_target_critic_and_the_critic_loss_the_online_one():
+    loss = _loss(c=2.0)  # the target critic is a copy taken at construction: V' = 2
+    online = next(p for k, p in loss.named_parameters() if k.startswith("critic_network_params"))
+    with torch.no_grad():
+        online.fill_(5.0)  # the online critic moves, the target does not
+    rewards = [[1.0, 2.0, 3.0], [1.0, 1.0, 1.0]]
+    done = [[False, True, False], [True, False, False]]
+    term = [[False, True, False], [False, False, False]]  # world 0 terminates at t=1, world 1 truncates at t=0
+    td = _rollout(rewards, done, term)
+    out = loss(td)
+    w0 = (1.0 + GAMMA * 2.0) + (3.0 + GAMMA * 2.0)
+    w1 = (1.0 + GAMMA * 2.0) + (1.0 + GAMMA * 1.0 + GAMMA**2 * 2.0)
+    assert out["loss_actor"].item() == pytest.approx(-(w0 + w1) / (2 * 3), rel=1e-6)
+    # TD(lambda = 0.5) with V' = 2: G_t = r_t + gamma (1 - term_t) [(1 - l) V' + l G_{t+1}], l = 0 at an episode end
+    lam = 0.5
+    g02 = 3.0 + GAMMA * 2.0
+    g01 = 2.0
+    g00 = 1.0 + GAMMA * ((1 - lam) * 2.0 + lam * g01)
+    g12 = 1.0 + GAMMA * 2.0
+    g11 = 1.0 + GAMMA * ((1 - lam) * 2.0 + lam * g12)
+    g10 = 1.0 + GAMMA * 2.0
+    target = torch.tensor([[g00, g01, g02], [g10, g11, g12]])
+    torch.testing.assert_close(td["value_target"].squeeze(-1), target)
+    assert out["loss_value"].item() == pytest.approx(((5.0 - target) ** 2).mean().item(), rel=1e-6)
+
+
+def test_soft_update_weights_the_online_critic_by_tau():
+    loss = _loss(c=3.0)
+    updater = SoftUpdate(loss, tau=0.8)
+    crit = next(p for n, p in loss.named_parameters() if n.startswith("critic_network_params"))
+    with torch.no_grad():
+        crit.fill_(5.0)
+    updater.step()
+    target = next(b for n, b in loss.named_buffers() if n.startswith("target_critic_network_params"))
+    assert target.item() == pytest.approx(0.2 * 3.0 + 0.8 * 5.0)  # DiffRL: alpha target + (1 - alpha) critic
+
+
+@pytest.mark.parametrize("kind", ["l1", "smooth_l1"])
+def test_other_critic_losses(kind):
+    actor = TensorDictModule(torch.nn.Linear(1, 1), in_keys=["observation"], out_keys=["action"])
+    critic = TensorDictModule(ConstValue(0.0), in_keys=["observation"], out_keys=["state_value"])
+    loss = SHACLoss(actor, critic, loss_critic_type=kind)
+    td = _rollout([[1.0, 2.0]])
+    td["value_target"] = torch.tensor([[[0.5], [3.0]]])
+    err = torch.tensor([0.5, 3.0])
+    expected = err.abs() if kind == "l1" else torch.where(err < 1, 0.5 * err**2, err - 0.5)
+    assert loss.loss_value(td).item() == pytest.approx(expected.mean().item(), rel=1e-6)
+    with pytest.raises(ValueError, match="loss_critic_type"):
+        SHACLoss(actor, critic, loss_critic_type="huber")
+
+
+def test_reductions_sum_and_none():
+    loss = _loss(c=0.0)
+    td = _rollout([[1.0, 2.0], [3.0, 4.0]])
+    per_world = torch.tensor([-(1.0 + GAMMA * 2.0) / 2, -(3.0 + GAMMA * 4.0) / 2])
+    loss.reduction = "sum"
+    assert loss(td.clone())["loss_actor"].item() == pytest.approx(per_world.sum().item(), rel=1e-6)
+    loss.reduction = "none"
+    out = loss(td)
+    torch.testing.assert_close(out["loss_actor"], per_world)
+    assert out["loss_value"].shape == (2, 2)  # per world and step
+    torch.testing.assert_close(out["loss_value"], td["value_target"].squeeze(-1) ** 2)
+
+
+def test_td0_estimator_targets():
+    loss = _loss(c=2.0)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=GAMMA)
+    td = _rollout([[1.0, 2.0, 3.0]], done=[[False, True, False]], terminated=[[False, True, False]])
+    loss(td)
+    torch.testing.assert_close(td["value_target"].squeeze(-1), torch.tensor([[1.0 + GAMMA * 2.0, 2.0, 3.0 + GAMMA * 2.0]]))
+
+
+def test_no_bootstrap_gives_zero_bootstrapped_targets():
+    loss = _loss(c=5.0)
+    loss.bootstrap = False
+    td = _rollout([[1.0, 2.0]])
+    loss(td)
+    torch.testing.assert_close(td["value_target"].squeeze(-1), torch.tensor([[1.0 + 0.5 * GAMMA * 2.0, 2.0]]))
