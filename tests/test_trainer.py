@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from torchrl_shac.trainers import SHACConfig, SHACTrainer, config_from_args
+from torchrl_shac.trainers.shac import OBS_NORM_KEY
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -448,3 +449,116 @@ def test_window_makes_no_host_reads(tmp_path):
 
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
+
+
+@pytest.mark.parametrize("optimizer", ["sam", "asam"])
+def test_sharpness_aware_step_perturbs_then_descends_with_the_perturbed_gradient(tmp_path, optimizer):
+    """Pass 2 runs at theta + eps(g1) with g1 the clipped first gradient; the update is the base Adam
+    step from theta with the clipped pass-2 gradient."""
+    cfg = _cfg(tmp_path, optimizer=optimizer, rho=0.3, eta=0.05, grad_norm=0.5)
+    trainer = SHACTrainer(cfg)
+    opt, params = trainer.actor_opt, trainer.actor_params
+    seen = {"rollout": []}
+    original = trainer.window.rollout
+
+    def spy(start):
+        seen["rollout"].append([p.detach().clone() for p in params])
+        return original(start)
+
+    first_step, second_step = opt.first_step, opt.second_step
+
+    def first(*a, **k):
+        seen["g1"] = [p.grad.detach().clone() for p in params]
+        return first_step(*a, **k)
+
+    def second(*a, **k):
+        seen["g2"] = [p.grad.detach().clone() for p in params]
+        return second_step(*a, **k)
+
+    trainer.window.rollout, opt.first_step, opt.second_step = spy, first, second
+    metrics = trainer.train_epoch()
+    theta1, theta2 = seen["rollout"]
+    g1, g2 = seen["g1"], seen["g2"]
+    for g in (g1, g2):  # both gradients were clipped to grad_norm
+        assert torch.sqrt(sum((x**2).sum() for x in g)).item() <= 0.5 + 1e-5
+    t = [(th.abs() + 0.05) if optimizer == "asam" else torch.ones_like(th) for th in theta1]
+    norm = torch.sqrt(sum(((ti * gi) ** 2).sum() for ti, gi in zip(t, g1, strict=True)))
+    eps = [0.3 * ti**2 * gi / norm for ti, gi in zip(t, g1, strict=True)]
+    for a, b, e in zip(theta1, theta2, eps, strict=True):
+        torch.testing.assert_close(b - a, e, rtol=1e-4, atol=1e-6)
+    eps_norm = torch.sqrt(sum((e**2).sum() for e in eps)).item()
+    assert metrics["perturbation_norm"] == pytest.approx(eps_norm, rel=1e-4)
+    assert not any(torch.equal(a, b) for a, b in zip(g1, g2, strict=True)), "pass 2 has its own gradient"
+    # the update: one base Adam step from theta1 with g2
+    ref = [a.clone().requires_grad_(True) for a in theta1]
+    adam = torch.optim.Adam(ref, lr=cfg.actor_lr, betas=cfg.betas)
+    for r, g in zip(ref, g2, strict=True):
+        r.grad = g.clone()
+    adam.step()
+    for p, r in zip(params, ref, strict=True):
+        torch.testing.assert_close(p.detach(), r.detach(), rtol=1e-5, atol=1e-7)
+
+
+def test_target_critic_follows_diffrl_alpha(tmp_path):
+    trainer = SHACTrainer(_cfg(tmp_path, target_critic_alpha=0.2))
+
+    def named(prefix):
+        return {k[len(prefix):]: v.detach().clone() for k, v in
+                [*trainer.loss.named_parameters(), *trainer.loss.named_buffers()] if k.startswith(prefix)}
+
+    before = named("target_critic_network_params")
+    trainer.train_epoch()
+    after, critic = named("target_critic_network_params"), named("critic_network_params")
+    assert before.keys() == after.keys() == critic.keys() and len(critic) > 0
+    for k in after:  # target <- alpha target + (1 - alpha) critic
+        torch.testing.assert_close(after[k], 0.2 * before[k] + 0.8 * critic[k])
+
+
+@pytest.mark.parametrize("schedule", ["linear", "constant"])
+def test_learning_rate_schedule(tmp_path, schedule):
+    cfg = _cfg(tmp_path, epochs=4, lr_schedule=schedule, actor_lr=1e-2, critic_lr=4e-3, min_lr=1e-4)
+    trainer = SHACTrainer(cfg)
+    for e in range(3):
+        metrics = trainer.train_epoch()
+        frac = e / 4 if schedule == "linear" else 0.0
+        assert metrics["actor_lr"] == pytest.approx(1e-2 + (1e-4 - 1e-2) * frac)
+        assert trainer.actor_opt.param_groups[0]["lr"] == pytest.approx(1e-2 + (1e-4 - 1e-2) * frac)
+        assert trainer.critic_opt.param_groups[0]["lr"] == pytest.approx(4e-3 + (1e-4 - 4e-3) * frac)
+
+
+@pytest.mark.parametrize("obs_norm", [True, False])
+def test_observation_normalisation_follows_the_running_statistics(tmp_path, obs_norm):
+    trainer = SHACTrainer(_cfg(tmp_path, obs_norm=obs_norm))
+    starts = []
+    original = trainer.window.rollout
+    trainer.window.rollout = lambda start: starts.append(start.clone()) or original(start)
+    trainer.train_epoch()
+    loc, scale = trainer.obs_norm.loc, trainer.obs_norm.scale
+    if obs_norm:
+        torch.testing.assert_close(loc, trainer.obs_rms.mean.float())
+        torch.testing.assert_close(scale, trainer.obs_rms.std())
+        assert not torch.allclose(loc, torch.zeros_like(loc)), "updated from the window's observations"
+    else:
+        assert torch.equal(loc, torch.zeros_like(loc)) and torch.equal(scale, torch.ones_like(scale))
+    torch.testing.assert_close(trainer.eval_obs_norm.loc, loc)
+    torch.testing.assert_close(trainer.eval_obs_norm.scale, scale)
+    loc, scale = loc.clone(), scale.clone()  # updated in place by the next epoch, after its window
+    trainer.train_epoch()  # the next window's start is normalised with these (frozen) statistics
+    s = starts[-1]
+    torch.testing.assert_close(s[OBS_NORM_KEY], (s["observation"] - loc) / scale)
+
+
+def test_running_mean_std_merges_batches_and_ignores_nonfinite_rows():
+    from torchrl_shac.trainers.running_stats import RunningMeanStd
+
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.randn(7, 3, generator=g) * 2 + 1, torch.randn(5, 3, generator=g) - 3
+    two, one = RunningMeanStd(3, epsilon=1e-12), RunningMeanStd(3, epsilon=1e-12)
+    two.update(a)
+    two.update(torch.cat([b, torch.full((1, 3), float("nan"))]))  # the NaN row is dropped
+    one.update(torch.cat([a, b]))
+    both = torch.cat([a, b]).double()
+    torch.testing.assert_close(two.mean, both.mean(0))
+    torch.testing.assert_close(two.var, both.var(0, unbiased=False))
+    torch.testing.assert_close(two.mean, one.mean)
+    assert two.count.item() == pytest.approx(12.0)
