@@ -354,3 +354,28 @@ def test_reset_through_transformed_env_honours_params():
 
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
+
+
+def test_a_nonfinite_gradient_is_zeroed_for_its_world_only_and_counted():
+    env = _env()
+    td = env.reset()
+    a = torch.full((N, 1), 0.3, requires_grad=True)
+    td["action"] = a
+    q = env.step(td)["next", "state", "joint_q"]
+    g = torch.ones_like(q)
+    (ref,) = torch.autograd.grad(q, a, grad_outputs=g, retain_graph=True)
+    assert (ref != 0).all()
+    env2 = _env()
+    td2 = env2.reset()
+    a2 = torch.full((N, 1), 0.3, requires_grad=True)
+    td2["action"] = a2
+    q2 = env2.step(td2)["next", "state", "joint_q"]
+    g2 = g.clone()
+    g2[1, 0] = float("inf")
+    before = env2.num_nonfinite_grads
+    (got,) = torch.autograd.grad(q2, a2, grad_outputs=g2, retain_graph=True)
+    assert env2.num_nonfinite_grads == before + 1
+    assert got[1].item() == 0.0
+    torch.testing.assert_close(got[[0, 2]], ref[[0, 2]])
+    with pytest.raises(RuntimeError, match="called twice"):
+        torch.autograd.grad(q2, a2, grad_outputs=g)
