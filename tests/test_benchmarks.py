@@ -31,10 +31,11 @@ def test_env_throughput(tmp_path):
     assert raw[0]["block_dim"] == 32 and "torchrl_fwd" not in raw[0]
 
 
-def test_shac_epoch_time(tmp_path):
+def test_shac_epoch_time(tmp_path, capsys):
     script = _load("shac_epoch_time")
     with pytest.raises(SystemExit):  # LookSAM ascends every 5th update: another count mis-weights it
         script.main(["--envs", "cartpole_swingup", "--epochs", "4"])
+    assert "--epochs must be a positive multiple of LookSAM's k = 5" in capsys.readouterr().err
     rows = script.main(["--envs", "cartpole_swingup", "--epochs", "5", "--num-envs", "4",
                         "--out", str(tmp_path / "e.json")])
     assert [r["algorithm"] for r in rows] == ["SHAC", "SHAC-ASAM", "LookSAM-ASAM (k=5)"]

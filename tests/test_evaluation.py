@@ -101,7 +101,7 @@ def test_sharpness_is_zero_at_rho_zero_and_adversarial_beats_random(trained):
         assert torch.equal(p, q), "the policy's weights are restored"
 
 
-def test_robustness_study_and_cli(trained, tmp_path):
+def test_robustness_study_and_cli(trained, tmp_path, capsys):
     _, path = trained
     res = robustness_study("cartpole_swingup", {"SHAC": [path, path]}, tmp_path / "study", rollouts=3,
                            noise_levels=[0.0, 0.25, 0.5], sharpness_rho=0.05, max_steps=15, progress_bar=False)
@@ -117,6 +117,7 @@ def test_robustness_study_and_cli(trained, tmp_path):
     assert data["noise_levels"] == [0.0, 0.5]
     with pytest.raises(SystemExit):
         cli_main(["--env", "cartpole_swingup", "--policy", "no_equals_sign", "--out", str(tmp_path / "x")])
+    assert "--policy 'no_equals_sign': expected LABEL=PATH" in capsys.readouterr().err
     # a machine without matplotlib still writes results and a report; figures are redrawn later
     import subprocess
     import sys
@@ -249,7 +250,7 @@ def test_robustness_study_checks_its_arguments_before_any_sweep(tmp_path):
     assert not (tmp_path / "study").exists()
 
 
-def test_cli_collects_the_paths_of_a_repeated_label(monkeypatch, tmp_path):
+def test_cli_collects_the_paths_of_a_repeated_label(monkeypatch, tmp_path, capsys):
     import torchrl_shac.evaluation.__main__ as cli
 
     seen = {}
@@ -259,6 +260,7 @@ def test_cli_collects_the_paths_of_a_repeated_label(monkeypatch, tmp_path):
     assert seen == {"SHAC": ["s0.pt", "s1.pt", "s2.pt"], "PPO": ["p0.pt"]}
     with pytest.raises(SystemExit):
         cli_main(["--env", "cartpole_swingup", "--policy", "SHAC=", "--out", str(tmp_path)])
+    assert "--policy 'SHAC=': needs a label and at least one path" in capsys.readouterr().err
 
 
 def test_sharpness_rejects_a_nan_radius():

@@ -132,7 +132,7 @@ def test_policy_module_is_deterministic_and_checked(tmp_path):
         load_ppo_policy(tmp_path / "shac.pt")
 
 
-def test_config_cli_and_validation():
+def test_config_cli_and_validation(capsys):
     cfg = config_from_args(["--env", "ant", "--epochs", "7", "--hidden", "32,16", "--obs-clip", "none",
                             "--shared-network", "false", "--env-kwargs", '{"episode_length": 50}'],
                            config_cls=PPOConfig)
@@ -148,6 +148,7 @@ def test_config_cli_and_validation():
     assert hum.hidden == (256, 128, 64) and hum.num_envs == 1024 and hum.minibatch_size == 8192
     with pytest.raises(SystemExit):
         config_from_args(["--num-minibatches", "3", "--num-envs", "5", "--horizon", "1"], config_cls=PPOConfig)
+    assert "num_minibatches=3 must divide num_envs * horizon = 5" in capsys.readouterr().err
     for bad, field in [(dict(num_minibatches=3, num_envs=5, horizon=1), "num_minibatches"),
                        (dict(num_envs=0), "num_envs"), (dict(lr=-1.0), "lr"), (dict(gamma=1.5), "gamma"),
                        (dict(lr_schedule="cosine"), "lr_schedule"), (dict(obs_clip=0.0), "obs_clip"),

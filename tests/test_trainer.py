@@ -286,7 +286,7 @@ def test_bptt_mode_trains_no_critic(tmp_path):
     assert not torch.equal(actor_before, _actor_vector(trainer))
 
 
-def test_config_cli_and_validation(tmp_path):
+def test_config_cli_and_validation(tmp_path, capsys):
     cfg = config_from_args(["--env", "ant", "--epochs", "7", "--actor-hidden", "32,16", "--obs-norm", "false",
                             "--env-kwargs", '{"episode_length": 50}'])
     assert cfg.env == "ant" and cfg.epochs == 7 and cfg.actor_hidden == (32, 16) and cfg.obs_norm is False
@@ -294,6 +294,7 @@ def test_config_cli_and_validation(tmp_path):
     assert cfg.env_kwargs == {"episode_length": 50}
     with pytest.raises(SystemExit):
         config_from_args(["--critic-minibatches", "3", "--num-envs", "5", "--horizon", "1"])
+    assert "critic_minibatches=3 must divide num_envs * horizon = 5" in capsys.readouterr().err
     with pytest.raises(ValueError, match="optimizer"):
         SHACConfig(optimizer="lbfgs")
     with pytest.raises(ValueError, match="num_envs"):
