@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import shutil
 import signal
@@ -31,6 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from torchrl_shac.envs import get_env_class, resolve_device
 from torchrl_shac.evaluation import plot_curves, robustness_study
 from torchrl_shac.evaluation.policies import load_policy
 from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sweep, summarize
@@ -171,8 +173,16 @@ def main(argv: list[str] | None = None) -> None:
     if len(set(args.rho_sweep)) != len(args.rho_sweep):
         p.error(f"--rho-sweep has a value twice ({args.rho_sweep}): each value trains one run in its own folder")
     for rho in [args.rho, *args.rho_sweep]:
-        if not rho >= 0:
-            p.error(f"--rho / --rho-sweep values must be >= 0, got {rho}")
+        if not (math.isfinite(rho) and rho >= 0):
+            p.error(f"--rho / --rho-sweep values must be finite and >= 0, got {rho}")
+    try:  # a typo would otherwise fail every training subprocess with "training failed (rerun to resume)"
+        get_env_class(args.env)
+        device = resolve_device(args.device)
+    except ValueError as err:
+        p.error(str(err))
+    if args.mps and (device.type != "cuda" or args.jobs < 2):
+        p.error(f"--mps shares one GPU between concurrent trainings: it needs a CUDA --device and --jobs > 1 "
+                f"(got --device {args.device} --jobs {args.jobs})")
     out = Path(args.out or (f"runs/paper_{args.env}_quick" if args.quick else f"runs/paper_{args.env}"))
     common = ["--env", args.env, "--device", args.device]
     extra, ppo_extra = [], []

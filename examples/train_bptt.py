@@ -8,6 +8,8 @@ defaults to the env's episode length); every other flag of ``examples/train_shac
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import sys
 
@@ -17,8 +19,22 @@ from train_shac import main  # noqa: E402
 
 from torchrl_shac.envs import get_env_class  # noqa: E402
 
+
+def episode_horizon(argv: list[str]) -> dict:
+    """``{"horizon": episode length}`` of the env on the command line (``--env``, and
+    ``episode_length`` in ``--env-kwargs``), parsed as the trainer's own parser does (``--env=ant``,
+    the last ``--env`` wins); ``{}`` where the trainer's parser will report a bad value itself."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--env", default="cartpole_swingup")
+    pre.add_argument("--env-kwargs", default="{}")
+    known, _ = pre.parse_known_args(argv)
+    try:
+        length = json.loads(known.env_kwargs).get("episode_length")
+        return {"horizon": length if length is not None else get_env_class(known.env).default_episode_length}
+    except (ValueError, AttributeError):
+        return {}
+
+
 if __name__ == "__main__":
     argv = sys.argv[1:]
-    env = next((argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--env"), "cartpole_swingup")
-    horizon = get_env_class(env).default_episode_length
-    main(argv, critic=False, horizon=horizon, critic_minibatches=1, out_dir="runs/bptt", epochs=100)
+    main(argv, critic=False, critic_minibatches=1, out_dir="runs/bptt", epochs=100, **episode_horizon(argv))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 import torch
@@ -255,12 +256,27 @@ def test_cli_collects_the_paths_of_a_repeated_label(monkeypatch, tmp_path, capsy
 
     seen = {}
     monkeypatch.setattr(cli, "robustness_study", lambda env, policies, out, **kw: seen.update(policies))
+    monkeypatch.chdir(tmp_path)
+    for name in ("s0.pt", "s1.pt", "s2.pt", "p0.pt"):
+        (tmp_path / name).write_bytes(b"")
     cli_main(["--env", "cartpole_swingup", "--policy", "SHAC=s0.pt", "--policy", "SHAC=s1.pt,s2.pt",
               "--policy", "PPO=p0.pt", "--out", str(tmp_path)])
     assert seen == {"SHAC": ["s0.pt", "s1.pt", "s2.pt"], "PPO": ["p0.pt"]}
     with pytest.raises(SystemExit):
         cli_main(["--env", "cartpole_swingup", "--policy", "SHAC=", "--out", str(tmp_path)])
     assert "--policy 'SHAC=': needs a label and at least one path" in capsys.readouterr().err
+    # what would otherwise fail only when the sweeps reach it is a usage error up front
+    for argv, match in [(["--env", "no_such_env"], "unknown env 'no_such_env'"),
+                        (["--device", "tpu"], "device='tpu' is not a valid torch device"),
+                        (["--max-steps", "0"], "--max-steps must be >= 1"),
+                        (["--sharpness-rho", "nan"], "--sharpness-rho must be finite"),
+                        (["--policy", "SHAC=missing.pt"], r"--policy: no checkpoint file at \['missing.pt'\]")]:
+        base = {"--env": "cartpole_swingup", "--policy": "SHAC=s0.pt", "--out": str(tmp_path)}
+        base.update(dict(zip(argv[::2], argv[1::2], strict=True)))
+        with pytest.raises(SystemExit):
+            cli_main([x for kv in base.items() for x in kv])
+        assert re.search(match, capsys.readouterr().err), match
+    assert len(seen) == 2, "no study ran"
 
 
 def test_sharpness_rejects_a_nan_radius():
@@ -339,7 +355,10 @@ def test_reproduce_paper_skips_only_runs_trained_as_asked(tmp_path):
 def test_reproduce_paper_checks_its_arguments_first(capsys):
     mod = _reproduce_paper_module()
     for argv, match in [(["--seeds", "0"], "--seeds must be >= 1"), (["--rollouts", "0"], "--rollouts must be >= 1"),
-                        (["--epochs", "0"], "--epochs must be >= 1"), (["--rho-sweep", "0.5", "0.5"], "twice")]:
+                        (["--epochs", "0"], "--epochs must be >= 1"), (["--rho-sweep", "0.5", "0.5"], "twice"),
+                        (["--rho", "inf"], "must be finite and >= 0"), (["--env", "antt"], "unknown env 'antt'"),
+                        (["--device", "cuda:0"] if not torch.cuda.is_available() else ["--device", "tpu"], "device="),
+                        (["--mps"], "--mps shares one GPU")]:
         with pytest.raises(SystemExit):
             mod.main(["--env", "cartpole_swingup", *argv])
         assert match in capsys.readouterr().err, argv

@@ -290,7 +290,8 @@ def test_td0_estimator_targets():
     loss.make_value_estimator(ValueEstimators.TD0, gamma=GAMMA)
     td = _rollout([[1.0, 2.0, 3.0]], done=[[False, True, False]], terminated=[[False, True, False]])
     loss(td)
-    torch.testing.assert_close(td["value_target"].squeeze(-1), torch.tensor([[1.0 + GAMMA * 2.0, 2.0, 3.0 + GAMMA * 2.0]]))
+    expected = torch.tensor([[1.0 + GAMMA * 2.0, 2.0, 3.0 + GAMMA * 2.0]])  # r + gamma (1 - term) V'
+    torch.testing.assert_close(td["value_target"].squeeze(-1), expected)
 
 
 def test_no_bootstrap_gives_zero_bootstrapped_targets():

@@ -563,3 +563,19 @@ def test_running_mean_std_merges_batches_and_ignores_nonfinite_rows():
     torch.testing.assert_close(two.var, both.var(0, unbiased=False))
     torch.testing.assert_close(two.mean, one.mean)
     assert two.count.item() == pytest.approx(12.0)
+
+
+def test_bptt_example_takes_the_horizon_of_the_env_on_the_command_line():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("train_bptt", ROOT / "examples" / "train_bptt.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    from torchrl_shac.envs import get_env_class
+
+    ant = get_env_class("ant").default_episode_length
+    assert mod.episode_horizon([]) == {"horizon": get_env_class("cartpole_swingup").default_episode_length}
+    assert mod.episode_horizon(["--env=ant"]) == {"horizon": ant}
+    assert mod.episode_horizon(["--env", "cartpole_swingup", "--env", "ant"]) == {"horizon": ant}, "the last wins"
+    assert mod.episode_horizon(["--env", "ant", "--env-kwargs", '{"episode_length": 50}']) == {"horizon": 50}
+    assert mod.episode_horizon(["--env", "no_such_env"]) == {}, "left to the trainer's parser to report"

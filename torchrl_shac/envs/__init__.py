@@ -4,8 +4,8 @@
 of all of them (see :mod:`torchrl_shac.envs.base` for the contract).
 """
 
-from torchrl_shac.envs.base import WarpEnv
+from torchrl_shac.envs.base import WarpEnv, resolve_device
 from torchrl_shac.envs.cartpole import CartpoleSwingUpEnv
 from torchrl_shac.envs.registry import get_env_class, list_envs, make_env, register_env
 
-__all__ = ["WarpEnv", "CartpoleSwingUpEnv", "make_env", "register_env", "list_envs", "get_env_class"]
+__all__ = ["WarpEnv", "CartpoleSwingUpEnv", "make_env", "register_env", "list_envs", "get_env_class", "resolve_device"]

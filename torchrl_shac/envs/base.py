@@ -66,7 +66,13 @@ def _init_warp() -> None:
         _WARP_READY = True
 
 
-def _resolve_device(device: torch.device | str | int) -> torch.device:
+def resolve_device(device: torch.device | str | int) -> torch.device:
+    """The torch device a :class:`WarpEnv` runs on (``"cuda"`` resolved to the current index).
+
+    Raises:
+        ValueError: for a string torch cannot parse, a CUDA device torch sees no GPU for, or
+            another device type (the message names the fix).
+    """
     try:
         dev = torch.device(device)
     except (TypeError, RuntimeError) as err:
@@ -129,7 +135,7 @@ class WarpEnv(EnvBase):
                 raise ValueError(f"{name} must be True or False, got {flag!r}.")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral)):
             raise ValueError(f"seed must be an int or None, got {seed!r}.")
-        dev = _resolve_device(device)
+        dev = resolve_device(device)
         _init_warp()
         super().__init__(device=dev, batch_size=torch.Size([num_envs]))
         self.num_envs = num_envs

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
+from torchrl_shac.envs import get_env_class, resolve_device
 from torchrl_shac.evaluation.study import (
     DEFAULT_CONTACT_FACTORS,
     DEFAULT_FRICTION,
@@ -61,6 +63,18 @@ def main(argv: list[str] | None = None) -> dict:
         policies.setdefault(label, []).extend(paths)  # one --policy per seed under the same label adds up
     if args.rollouts < 1:
         p.error("--rollouts must be >= 1")
+    if args.max_steps is not None and args.max_steps < 1:
+        p.error(f"--max-steps must be >= 1 (or left out for the env's episode length), got {args.max_steps}")
+    if not math.isfinite(args.sharpness_rho):
+        p.error(f"--sharpness-rho must be finite (negative to skip the measurement), got {args.sharpness_rho}")
+    try:  # everything that would otherwise fail only when the sweeps reach it, possibly hours in
+        get_env_class(args.env)
+        resolve_device(args.device)
+    except ValueError as err:
+        p.error(str(err))
+    missing = [x for paths in policies.values() for x in paths if not Path(x).is_file()]
+    if missing:
+        p.error(f"--policy: no checkpoint file at {missing}")
     return robustness_study(
         args.env, policies, args.out, rollouts=args.rollouts, noise_levels=args.noise_levels,
         friction=args.friction, contact_factors=args.contact_factors,
