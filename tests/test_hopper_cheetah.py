@@ -170,7 +170,8 @@ def test_32_step_gradient_is_finite_and_close_to_8_step(name):
     g32 = grad_norm_open_loop(env, td0, actions)
     print(f"{name}: |g8| = {g8:.4g}, |g32| = {g32:.4g}")
     assert math.isfinite(g32) and g8 > 0
-    assert 1e-3 < g32 / g8 < 1e3, (g8, g32)
+    # healthy: 5-12x here, 2-18x in docs/gradients.md; the explicit-contact blow-up was 2.5e3-4.7e3
+    assert 0.5 < g32 / g8 < 100, (g8, g32)
     assert env.num_nonfinite_grads == 0
 
 
