@@ -125,6 +125,31 @@ def test_gradients_reach_every_input():
         assert torch.isfinite(td["params", k].grad).all()
 
 
+def test_every_physics_parameter_gets_a_gradient_in_contact():
+    env = make_test_env("ant", num_envs=2)
+    td = env.reset()
+    with torch.no_grad():  # settle onto the ground
+        for _ in range(10):
+            td["action"] = torch.zeros(2, env.action_dim)
+            td = env.step_and_maybe_reset(td)[1]
+    params = {k: td["params", k].clone().requires_grad_(True) for k in env.param_keys}
+    for k, v in params.items():
+        td["params", k] = v
+    gen = torch.Generator().manual_seed(0)
+    total = 0.0
+    for _ in range(4):
+        td["action"] = torch.rand(2, env.action_dim, generator=gen) * 2 - 1
+        td = env.step(td)
+        total = total + td["next", "reward"].sum()
+        td = td["next"].exclude("reward", "done", "terminated", "truncated")
+    total.backward()
+    for k, v in params.items():
+        assert torch.isfinite(v.grad).all(), k
+        # the Coulomb limit acts only on a sliding contact point: a world whose feet all stick has none
+        nonzero = (v.grad != 0).any() if k == "contact_mu" else (v.grad != 0).all()
+        assert nonzero, (k, v.grad)
+
+
 def test_solver_argument_is_validated():
     with pytest.raises(ValueError, match="solver='bogus'"):
         make_env("ant", num_envs=1, solver="bogus")
