@@ -379,3 +379,16 @@ def test_a_nonfinite_gradient_is_zeroed_for_its_world_only_and_counted():
     torch.testing.assert_close(got[[0, 2]], ref[[0, 2]])
     with pytest.raises(RuntimeError, match="called twice"):
         torch.autograd.grad(q2, a2, grad_outputs=g)
+
+
+@pytest.mark.parametrize("name", ["cartpole_swingup", "hopper", "ant"])
+def test_initial_state_noise_comes_from_the_given_generator(name):
+    env = make_env(name, num_envs=3, seed=0)
+    own = env._generator.get_state()
+    a = env._sample_initial_state(3, torch.Generator().manual_seed(5))
+    b = env._sample_initial_state(3, torch.Generator().manual_seed(5))
+    c = env._sample_initial_state(3, torch.Generator().manual_seed(6))
+    assert torch.equal(env._generator.get_state(), own), "the env's own generator is not drawn from"
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert any(not torch.equal(a[k], c[k]) for k in a)

@@ -587,11 +587,15 @@ class WarpEnv(EnvBase):
         return value if value.dtype == torch.float32 else value.to(torch.float32)
 
     # ------------------------------------------------------------------ helpers for subclasses
-    def uniform(self, n: int, dim: int, low: float, high: float) -> torch.Tensor:
-        """``U(low, high)`` samples ``[n, dim]`` from the env's generator (zeros if not stochastic)."""
+    def uniform(
+        self, n: int, dim: int, low: float, high: float, *, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """``U(low, high)`` samples ``[n, dim]`` from ``generator`` (default: the env's own), zeros if
+        not :attr:`stochastic_init`: what :meth:`_sample_initial_state` draws its noise with."""
         if not self.stochastic_init:
             return torch.zeros((n, dim), dtype=torch.float32, device=self.device)
-        u = torch.rand((n, dim), generator=self._generator, device=self.device, dtype=torch.float32)
+        gen = self._generator if generator is None else generator
+        u = torch.rand((n, dim), generator=gen, device=self.device, dtype=torch.float32)
         return low + (high - low) * u
 
     def __repr__(self) -> str:

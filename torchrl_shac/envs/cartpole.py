@@ -149,9 +149,9 @@ class CartpoleSwingUpEnv(WarpEnv):
 
     def _sample_initial_state(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         # no tensor from host data here: a CUDA graph of a window with resets cannot capture the upload
-        q = self.uniform(n, 2, -math.pi / 2, math.pi / 2)
+        q = self.uniform(n, 2, -math.pi / 2, math.pi / 2, generator=generator)
         q[:, 1] += math.pi  # the pole starts hanging down
-        qd = self.uniform(n, 2, -0.25, 0.25)
+        qd = self.uniform(n, 2, -0.25, 0.25, generator=generator)
         return {"joint_q": q, "joint_qd": qd}
 
     def _compute_observation(self, state, action, params) -> torch.Tensor:

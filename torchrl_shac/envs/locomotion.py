@@ -217,7 +217,10 @@ class LocomotionEnv(WarpEnv):
         if len(self.start_joint_q) not in (0, self.n_coords - 7):
             raise ValueError(f"start_joint_q has {len(self.start_joint_q)} entries, expected {self.n_coords - 7}")
         if self.action_dim != len(self.gear) or self.action_dim != self.n_dofs - 6:
-            raise ValueError("action_dim, gear and the number of actuated dofs disagree")
+            raise ValueError(
+                f"{type(self).__name__}: action_dim={self.action_dim}, len(gear)={len(self.gear)} and the model's "
+                f"{self.n_dofs - 6} actuated dofs must agree."
+            )
         dev = self.device
         q0 = np.zeros(self.n_coords, dtype=np.float32)
         q0[2] = self.start_height
@@ -278,12 +281,12 @@ class LocomotionEnv(WarpEnv):
         per axis, root rotation by ``U(-pi/24, pi/24)`` about a random axis (body frame), joint
         angles ``U(-0.2, 0.2)``, all velocities ``U(-0.25, 0.25)``."""
         q = self._start_q.expand(n, -1).clone()
-        pos = q[:, 0:3] + self.uniform(n, 3, -0.1, 0.1)
-        angle = self.uniform(n, 1, -np.pi / 24.0, np.pi / 24.0).squeeze(-1)
-        axis = F.normalize(self.uniform(n, 3, -0.5, 0.5), dim=-1)
+        pos = q[:, 0:3] + self.uniform(n, 3, -0.1, 0.1, generator=generator)
+        angle = self.uniform(n, 1, -np.pi / 24.0, np.pi / 24.0, generator=generator).squeeze(-1)
+        axis = F.normalize(self.uniform(n, 3, -0.5, 0.5, generator=generator), dim=-1)
         rot = quat_mul(q[:, 3:7], quat_from_angle_axis(angle, axis))
-        joints = q[:, 7:] + self.uniform(n, self.n_coords - 7, -0.2, 0.2)
-        qd = self.uniform(n, self.n_dofs, -0.25, 0.25)
+        joints = q[:, 7:] + self.uniform(n, self.n_coords - 7, -0.2, 0.2, generator=generator)
+        qd = self.uniform(n, self.n_dofs, -0.25, 0.25, generator=generator)
         return {"joint_q": torch.cat([pos, rot, joints], dim=-1).contiguous(), "joint_qd": qd.contiguous()}
 
     def _compute_observation(self, state, action, params) -> torch.Tensor:

@@ -51,7 +51,10 @@ def load_mjcf_string(xml: str, *, ignore_names: Sequence[str] = ("floor",)) -> n
 
 def _replace_once(xml: str, old: str, new: str) -> str:
     if xml.count(old) != 1:
-        raise ValueError(f"asset patch: expected exactly one {old!r} in the MJCF file")
+        raise ValueError(
+            f"asset patch: expected exactly one {old!r} in the MJCF file, found {xml.count(old)}; the installed "
+            "gymnasium's MuJoCo asset has changed: use a gymnasium 1.x release (pyproject's range) or update the patch."
+        )
     return xml.replace(old, new)
 
 
@@ -120,7 +123,10 @@ class PlanarLocomotionEnv(LocomotionEnv):
         xml = self._asset_xml()
         template = load_mjcf_string(xml)
         if list(template.joint_type)[0] != newton.JointType.D6 or template.joint_dof_dim[0] != (2, 1):
-            raise ValueError("expected a D6 root with 2 linear and 1 angular dof (rootx, rootz, rooty)")
+            raise ValueError(
+                f"{type(self).__name__}: expected a D6 root with 2 linear and 1 angular dof (rootx, rootz, rooty), "
+                f"got joint type {list(template.joint_type)[0]} with dof dims {template.joint_dof_dim[0]}."
+            )
         # dflex reads the damping attribute of each joint only (MuJoCo class defaults are ignored)
         self._file_damping = self._damping_from_xml(xml, template.joint_dof_count)
         self._configure_template(template)
@@ -128,9 +134,15 @@ class PlanarLocomotionEnv(LocomotionEnv):
         self.n_coords = self.sim.coords_per_world
         self.n_dofs = self.sim.dofs_per_world
         if self.n_coords != self.n_dofs or self.action_dim != self.n_dofs - ROOT_DOFS:
-            raise ValueError("action_dim and the number of actuated dofs disagree")
+            raise ValueError(
+                f"{type(self).__name__}: action_dim={self.action_dim} but the model has {self.n_dofs} dofs "
+                f"({self.n_coords} coordinates), i.e. {self.n_dofs - ROOT_DOFS} actuated."
+            )
         if self.action_dim != len(self.gear) or len(self.start_joint_q) != self.action_dim:
-            raise ValueError("gear / start_joint_q do not match action_dim")
+            raise ValueError(
+                f"{type(self).__name__}: len(gear)={len(self.gear)} and len(start_joint_q)={len(self.start_joint_q)} "
+                f"must both equal action_dim={self.action_dim}."
+            )
         q0 = np.concatenate([np.asarray(self.start_root, np.float32), np.asarray(self.start_joint_q, np.float32)])
         self._start_q = torch.as_tensor(q0, device=self.device)
 
@@ -140,7 +152,8 @@ class PlanarLocomotionEnv(LocomotionEnv):
         world = ET.fromstring(xml).find("worldbody")
         vals = [float(j.attrib.get("damping", self.default_damping)) for j in world.iter("joint")]
         if len(vals) != n_dofs:
-            raise ValueError(f"found {len(vals)} <joint> elements, expected {n_dofs}")
+            raise ValueError(f"{type(self).__name__}: the MJCF has {len(vals)} <joint> elements, expected one per dof "
+                             f"({n_dofs}).")
         return vals
 
     # ------------------------------------------------------------------ hooks
@@ -152,10 +165,11 @@ class PlanarLocomotionEnv(LocomotionEnv):
         """DiffRL's start state; with ``stochastic_init``: root x, z ``+U(-a, a)``, pitch
         ``U(-b, b)``, joints ``+U(-a, a)``, all velocities ``U(-c, c)`` (per env, see the class)."""
         q = self._start_q.expand(n, -1).clone()
-        pos = q[:, 0:2] + self.uniform(n, 2, -self.init_pos_noise, self.init_pos_noise)
-        pitch = q[:, 2:3] + self.uniform(n, 1, -self.init_pitch_noise, self.init_pitch_noise)
-        joints = q[:, 3:] + self.uniform(n, self.action_dim, -self.init_joint_noise, self.init_joint_noise)
-        qd = self.uniform(n, self.n_dofs, -self.init_vel_noise, self.init_vel_noise)
+        pos = q[:, 0:2] + self.uniform(n, 2, -self.init_pos_noise, self.init_pos_noise, generator=generator)
+        pitch = q[:, 2:3] + self.uniform(n, 1, -self.init_pitch_noise, self.init_pitch_noise, generator=generator)
+        noise = self.init_joint_noise
+        joints = q[:, 3:] + self.uniform(n, self.action_dim, -noise, noise, generator=generator)
+        qd = self.uniform(n, self.n_dofs, -self.init_vel_noise, self.init_vel_noise, generator=generator)
         return {"joint_q": torch.cat([pos, pitch, joints], dim=-1).contiguous(), "joint_qd": qd.contiguous()}
 
     def _aux_layout(self):
