@@ -11,6 +11,12 @@ The paper's settings on a GPU::
 
 Same CLI conventions and ``summary.json`` as ``examples/train_shac.py``; ``--optimizer looksam``
 selects the cheaper LookSAM-ASAM variant (a second pass only every ``--looksam-k`` epochs).
+
+Defaults of this script on top of the config's (every one can be overridden on the command line):
+``--rho 0.1`` for every env (the config's own default is 0.05; the paper uses 0.75 on Ant and
+Humanoid: pass it), ``--out runs/shac_asam``, and, only when no ``--env`` is given, the short CPU
+run (``--epochs 150 --num-envs 32 --eval-interval 25``); with an explicit ``--env`` the env's
+DiffRL defaults apply (for Cartpole: 500 epochs of 64 worlds).
 """
 
 from __future__ import annotations
