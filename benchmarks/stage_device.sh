@@ -13,11 +13,11 @@
 # taken back, start again from call 1). It prints them; the first is
 #   carry [".device-wheels/p1"]:  mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/
 # the middle ones `test -d /tmp/dw && cp .device-wheels/pK/* /tmp/dw/` (the test fails at once on a fresh
-# machine, i.e. after a take-back), the last, carrying pN and .warp-cache (pN holds the rest of the
-# wheel, so it is the smallest part and keeps room for the cache as the tracked tree grows over the
-# sessions; session 15's tree no longer fitted beside p1 and the cache): `test -d /tmp/dw && cp .device-wheels/pN/*
+# machine, i.e. after a take-back), the last, carrying pN: `test -d /tmp/dw && cp .device-wheels/pN/*
 # /tmp/dw/ && bash /tmp/dw/install.sh && <work>`, with, in every call that runs code:
 #   export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=$PWD/.warp-cache PYTHONUNBUFFERED=1
+# .warp-cache goes with the call of the smallest part (checked to fit; the tracked tree grows over the
+# sessions: session 15's no longer fitted beside p1 and the cache).
 # Anything a later session needs (checkpoints to resume, policies to evaluate) must come back through
 # $OUT and be committed: see docs/benchmarks.md, *Owed measurements*.
 set -euo pipefail
@@ -37,12 +37,23 @@ split -b "${part_mib}M" -d "$whl" "$whl.part." && rm "$whl"
 n=0; for part in "$whl".part.*; do n=$((n + 1)); mkdir -p "p$n"; mv "$part" "p$n/"; done
 mv small/* "p$n/" && rmdir small
 cd ..
-rm -rf .warp-cache  # only the current kernels: the last call carries it beside pN
+rm -rf .warp-cache  # only the current kernels: the call of the smallest part carries it
 "${PYTHON:-python}" benchmarks/precompile_cuda.py --envs ant humanoid --arch 90 --cache .warp-cache
 echo "tree $((tree / MiB)) MiB; parts of $part_mib MiB:"; du -sh .device-wheels/p* .warp-cache
-echo "call 1: carry [\".device-wheels/p1\"]: mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/"
-for k in $(seq 2 $((n - 1))); do
-  echo "call $k: carry [\".device-wheels/p$k\"]: test -d /tmp/dw && cp .device-wheels/p$k/* /tmp/dw/"
+# the cache goes with the smallest part (pN holds the wheel's rest and the small wheels, ~13 MiB)
+c=1; for k in $(seq 1 "$n"); do
+  [ "$(du -sb ".device-wheels/p$k" | cut -f1)" -lt "$(du -sb ".device-wheels/p$c" | cut -f1)" ] && c=$k
 done
-echo "call $n: carry [\".device-wheels/p$n\", \".warp-cache\"]: test -d /tmp/dw && cp .device-wheels/p$n/* /tmp/dw/ && bash /tmp/dw/install.sh && <work>"
+need=$(( tree + $(du -sb ".device-wheels/p$c" | cut -f1) + $(du -sb .warp-cache | cut -f1) ))
+[ "$need" -le $((62 * MiB)) ] || {
+  echo "p$c with .warp-cache and the tree is $((need / MiB)) MiB, over one call's 64 MiB: rerun with a smaller PART_MIB" >&2
+  exit 1
+}
+for k in $(seq 1 "$n"); do
+  carry="\".device-wheels/p$k\""; [ "$k" = "$c" ] && carry="$carry, \".warp-cache\""
+  if [ "$k" = 1 ]; then cmd="mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/"
+  else cmd="test -d /tmp/dw && cp .device-wheels/p$k/* /tmp/dw/"; fi
+  [ "$k" = "$n" ] && cmd="$cmd && bash /tmp/dw/install.sh && <work>"
+  echo "call $k: carry [$carry]: $cmd"
+done
 echo "every call that runs code: export PYTHONPATH=/tmp/site:\$PWD WARP_CACHE_PATH=\$PWD/.warp-cache PYTHONUNBUFFERED=1"

@@ -23,16 +23,18 @@ from torchrl_shac.envs import get_env_class  # noqa: E402
 def episode_horizon(argv: list[str]) -> dict:
     """``{"horizon": episode length}`` of the env on the command line (``--env``, and
     ``episode_length`` in ``--env-kwargs``), parsed as the trainer's own parser does (``--env=ant``,
-    the last ``--env`` wins); ``{}`` where the trainer's parser will report a bad value itself."""
+    the last ``--env`` wins); ``{}`` for an unknown env or a bad ``--env-kwargs`` / ``episode_length``,
+    which the trainer then reports under their own names."""
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--env", default="cartpole_swingup")
     pre.add_argument("--env-kwargs", default="{}")
     known, _ = pre.parse_known_args(argv)
     try:
         length = json.loads(known.env_kwargs).get("episode_length")
-        return {"horizon": length if length is not None else get_env_class(known.env).default_episode_length}
+        length = get_env_class(known.env).default_episode_length if length is None else length
     except (ValueError, AttributeError):
         return {}
+    return {"horizon": length} if isinstance(length, int) and not isinstance(length, bool) and length >= 1 else {}
 
 
 if __name__ == "__main__":

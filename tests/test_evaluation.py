@@ -244,7 +244,8 @@ def test_robustness_study_checks_its_arguments_before_any_sweep(tmp_path):
              (ok, {"friction": [0.0, 0.5]}, "friction values must be finite and > 0"),
              (ok, {"contact_factors": [-1.0, 1.0]}, "contact_factors values"),
              (ok, {"noise_levels": [0.0, 1.5]}, r"noise_levels must be .* in \[0, 1\]"),
-             (ok, {"rollouts": 0}, "rollouts must be a positive int")]
+             (ok, {"rollouts": 0}, "rollouts must be a positive int"),
+             (ok, {"sharpness_rho": float("nan")}, "sharpness_rho must be a finite float >= 0 or None")]
     for policies, kw, match in cases:
         with pytest.raises(ValueError, match=match):
             robustness_study("cartpole_swingup", policies, tmp_path / "study", progress_bar=False, **kw)
@@ -266,6 +267,7 @@ def test_cli_collects_the_paths_of_a_repeated_label(monkeypatch, tmp_path, capsy
         cli_main(["--env", "cartpole_swingup", "--policy", "SHAC=", "--out", str(tmp_path)])
     assert "--policy 'SHAC=': needs a label and at least one path" in capsys.readouterr().err
     # what would otherwise fail only when the sweeps reach it is a usage error up front
+    seen.clear()
     for argv, match in [(["--env", "no_such_env"], "unknown env 'no_such_env'"),
                         (["--device", "tpu"], "device='tpu' is not a valid torch device"),
                         (["--max-steps", "0"], "--max-steps must be >= 1"),
@@ -276,7 +278,7 @@ def test_cli_collects_the_paths_of_a_repeated_label(monkeypatch, tmp_path, capsy
         with pytest.raises(SystemExit):
             cli_main([x for kv in base.items() for x in kv])
         assert re.search(match, capsys.readouterr().err), match
-    assert len(seen) == 2, "no study ran"
+    assert not seen, "no study ran"
 
 
 def test_sharpness_rejects_a_nan_radius():

@@ -578,4 +578,5 @@ def test_bptt_example_takes_the_horizon_of_the_env_on_the_command_line():
     assert mod.episode_horizon(["--env=ant"]) == {"horizon": ant}
     assert mod.episode_horizon(["--env", "cartpole_swingup", "--env", "ant"]) == {"horizon": ant}, "the last wins"
     assert mod.episode_horizon(["--env", "ant", "--env-kwargs", '{"episode_length": 50}']) == {"horizon": 50}
-    assert mod.episode_horizon(["--env", "no_such_env"]) == {}, "left to the trainer's parser to report"
+    assert mod.episode_horizon(["--env", "no_such_env"]) == {}, "left to the trainer to report"
+    assert mod.episode_horizon(["--env-kwargs", '{"episode_length": 0}']) == {}, "reported as episode_length"

@@ -26,12 +26,14 @@ The contract, in one place:
   ``("info", "nonfinite")`` and counted in :attr:`num_nonfinite_resets`; its gradients are zeroed
   so that nothing leaks into other worlds. Where the simulation's own outputs are non-finite, the
   world also keeps its previous (finite) state; one whose state is finite but whose reward or
-  observation overflows keeps the new state until its reset. Worlds whose *backward* adjoints are non-finite are
-  zeroed and counted in :attr:`num_nonfinite_grads`.
+  observation overflows keeps the new state until its reset. A world whose finite state is still
+  unusable by an env's own rule (:meth:`_invalid_state`, e.g. the Humanoid's ``|q| > 1e6``) is
+  treated the same way. Worlds whose *backward* adjoints are non-finite are zeroed and counted in
+  :attr:`num_nonfinite_grads`.
 
 Subclasses implement :meth:`_state_layout`, :meth:`_param_defaults`, :meth:`_simulate`,
 :meth:`_sample_initial_state`, :meth:`_compute_observation`, :meth:`_compute_reward` and optionally
-:meth:`_compute_terminated`, :meth:`_aux_layout` and :meth:`_build`.
+:meth:`_compute_terminated`, :meth:`_invalid_state`, :meth:`_aux_layout` and :meth:`_build`.
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_shac.envs._bridge import WarpStepFunction, flat_float32, warp_stream, warp_view
 
-__all__ = ["WarpEnv"]
+__all__ = ["WarpEnv", "resolve_device"]
 
 # Warp prints a banner and a line per loaded kernel module; keep quiet unless asked to be verbose.
 if not os.environ.get("TORCHRL_SHAC_WARP_VERBOSE"):
@@ -427,7 +429,8 @@ class WarpEnv(EnvBase):
 
     @property
     def num_nonfinite_resets(self) -> int:
-        """Worlds reset because their state, observation or reward became non-finite."""
+        """Worlds reset because their state, observation or reward became non-finite (or their state
+        invalid, :meth:`_invalid_state`)."""
         return int(self._nonfinite_resets)
 
     @property

@@ -118,7 +118,7 @@ def policy_sharpness(
                          "from torchrl_shac.evaluation.load_policy).")
     env = make_env(env_name, num_envs=num_envs, device=device, seed=seed, requires_grad=True, **(env_kwargs or {}))
     policy = policy.to(env.device)
-    params = [p for p in actor.parameters() if p.requires_grad]
+    params = [p for p in policy.actor.parameters() if p.requires_grad]  # after the move
     with torch.no_grad():
         start = env.reset()
         for _ in range(warmup):
@@ -142,8 +142,9 @@ def policy_sharpness(
 
     def project(direction: list[torch.Tensor]) -> list[torch.Tensor]:
         """``rho T d / ||d||``, i.e. a point on the ball's surface along T-scaled ``d``."""
-        norm = torch.sqrt(sum((d.double() ** 2).sum() for d in direction)).clamp_min(1e-12)  # no float32 overflow
-        return [(rho * t * d.double() / norm).to(d.dtype) for t, d in zip(scale, direction, strict=True)]
+        direction = [d.double() for d in direction]  # no float32 overflow of a huge (nan_to_num'ed) gradient
+        norm = torch.sqrt(sum((d**2).sum() for d in direction)).clamp_min(1e-12)
+        return [(rho * t.double() * d / norm).to(t.dtype) for t, d in zip(scale, direction, strict=True)]
 
     try:
         base, g = loss_at(None, grad=True)
@@ -152,14 +153,14 @@ def policy_sharpness(
         for _ in range(num_random):
             u = [torch.randn(o.shape, generator=gen).to(o.device) for o in original]
             increases.append(loss_at(project(u))[0] - base)
-        eps = project([t * gi for t, gi in zip(scale, g, strict=True)])  # rho T^2 g / ||T g||
+        eps = project([t.double() * gi.double() for t, gi in zip(scale, g, strict=True)])  # rho T^2 g / ||T g||
         adv, _ = loss_at(eps)
         for _ in range(ascent_steps):
             _, g = loss_at(eps, grad=True)
             # ascend in the scaled coordinates eps~ = T^-1 eps, then back onto the sphere ||eps~|| = rho
-            norm_tg = torch.sqrt(sum(((t * gj).double() ** 2).sum() for t, gj in zip(scale, g, strict=True)))
+            norm_tg = torch.sqrt(sum(((t.double() * gj.double()) ** 2).sum() for t, gj in zip(scale, g, strict=True)))
             norm_tg = norm_tg.clamp_min(1e-12)
-            tilde = [e / t + (rho * t * gi.double() / norm_tg).to(gi.dtype)
+            tilde = [(e.double() / t + rho * t.double() * gi.double() / norm_tg)
                      for e, t, gi in zip(eps, scale, g, strict=True)]
             candidate = project(tilde)
             value, _ = loss_at(candidate)

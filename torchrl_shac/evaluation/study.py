@@ -68,7 +68,7 @@ def robustness_study(
     Returns:
         The results dict (also in ``out_dir/results.json``).
     """
-    _check_study_args(policies, rollouts, noise_levels, friction, contact_factors)
+    _check_study_args(policies, rollouts, noise_levels, friction, contact_factors, sharpness_rho)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     nominal = get_env_class(env_name)(num_envs=1, device="cpu", requires_grad=False,
@@ -137,7 +137,7 @@ def robustness_study(
     return results
 
 
-def _check_study_args(policies, rollouts, noise_levels, friction, contact_factors) -> None:
+def _check_study_args(policies, rollouts, noise_levels, friction, contact_factors, sharpness_rho=None) -> None:
     """Raise ``ValueError`` naming the first bad argument of :func:`robustness_study`, before any
     sweep runs."""
     if not policies:
@@ -154,6 +154,9 @@ def _check_study_args(policies, rollouts, noise_levels, friction, contact_factor
         if values and not all(math.isfinite(float(x)) and float(x) > 0 for x in values):
             raise ValueError(f"{name} values must be finite and > 0 (compared on a log scale with the nominal "
                              f"value), got {list(values)!r}.")
+    if sharpness_rho is not None and (isinstance(sharpness_rho, bool) or not isinstance(sharpness_rho, (int, float))
+                                      or not (math.isfinite(sharpness_rho) and sharpness_rho >= 0)):
+        raise ValueError(f"sharpness_rho must be a finite float >= 0 or None (no sharpness), got {sharpness_rho!r}.")
 
 
 def _noise_ends(levels: Sequence[float]) -> tuple[int, int]:
