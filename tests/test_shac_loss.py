@@ -146,13 +146,13 @@ def test_errors_name_the_problem():
 
 def test_state_dict_round_trip_and_soft_update():
     loss = _loss(c=3.0)
-    updater = SoftUpdate(loss, tau=0.5)
+    updater = SoftUpdate(loss, tau=0.8)  # tau weights the online critic (a 0.5 would not tell)
     crit = next(p for n, p in loss.named_parameters() if n.startswith("critic_network_params"))
     with torch.no_grad():
         crit.fill_(5.0)
     updater.step()
     target = next(b for n, b in loss.named_buffers() if n.startswith("target_critic_network_params"))
-    assert target.item() == pytest.approx(4.0)  # 0.5 * 3 + 0.5 * 5
+    assert target.item() == pytest.approx(0.2 * 3.0 + 0.8 * 5.0)  # DiffRL: alpha target + (1 - alpha) critic
     sd = loss.state_dict()
     other = _loss(c=0.0)
     other.load_state_dict(sd)
@@ -245,17 +245,6 @@ def test_actor_uses_the_target_critic_and_the_critic_loss_the_online_one():
     target = torch.tensor([[g00, g01, g02], [g10, g11, g12]])
     torch.testing.assert_close(td["value_target"].squeeze(-1), target)
     assert out["loss_value"].item() == pytest.approx(((5.0 - target) ** 2).mean().item(), rel=1e-6)
-
-
-def test_soft_update_weights_the_online_critic_by_tau():
-    loss = _loss(c=3.0)
-    updater = SoftUpdate(loss, tau=0.8)
-    crit = next(p for n, p in loss.named_parameters() if n.startswith("critic_network_params"))
-    with torch.no_grad():
-        crit.fill_(5.0)
-    updater.step()
-    target = next(b for n, b in loss.named_buffers() if n.startswith("target_critic_network_params"))
-    assert target.item() == pytest.approx(0.2 * 3.0 + 0.8 * 5.0)  # DiffRL: alpha target + (1 - alpha) critic
 
 
 @pytest.mark.parametrize("kind", ["l1", "smooth_l1"])
