@@ -107,6 +107,15 @@ def test_robustness_study_and_cli(trained, tmp_path, capsys):
     res = robustness_study("cartpole_swingup", {"SHAC": [path, path]}, tmp_path / "study", rollouts=3,
                            noise_levels=[0.0, 0.25, 0.5], sharpness_rho=0.05, max_steps=15, progress_bar=False)
     assert len(res["algorithms"]["SHAC"]["noise"]["mean"]) == 3
+    # the study's numbers are the sweeps' (same seed), summarised over its policies
+    sweep = action_noise_sweep("cartpole_swingup", load_policy(path), [0.0, 0.25, 0.5], rollouts=3, seed=0,
+                               max_steps=15)
+    want = summarize([sweep, sweep])
+    assert res["algorithms"]["SHAC"]["noise"]["mean"] == pytest.approx(want["mean"].tolist(), rel=1e-5)
+    assert res["algorithms"]["SHAC"]["noise"]["std"] == pytest.approx(want["std"].tolist(), rel=1e-5, abs=1e-6)
+    sharp = policy_sharpness("cartpole_swingup", load_policy(path), rho=0.05, seed=0)
+    assert res["algorithms"]["SHAC"]["sharpness"]["adversarial_increase"] == pytest.approx(
+        sharp["adversarial_increase"], rel=1e-4, abs=1e-7)
     for name in ["results.json", "report.md", "cartpole_swingup_action_noise.png", "cartpole_swingup_action_noise.csv"]:
         assert (tmp_path / "study" / name).is_file(), name
     report = (tmp_path / "study" / "report.md").read_text()
