@@ -48,6 +48,12 @@ def _check_count(name: str, value: Any, minimum: int) -> None:
         raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}.")
 
 
+def _check_radius(name: str, value: Any, alternative: str = "") -> None:
+    """A ball radius or offset: a finite number >= 0 (``alternative`` names what else is accepted)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be a finite float >= 0{alternative}, got {value!r}.")
+
+
 def policy_sharpness(
     env_name: str,
     policy,
@@ -98,14 +104,12 @@ def policy_sharpness(
         >>> sorted(out)
         ['adaptive', 'adversarial_increase', 'base_loss', 'random_mean_increase', 'random_worst_increase', 'rho']
     """
-    for name, v in (("rho", rho), ("eta", eta)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"{name} must be a finite float >= 0, got {v!r}.")
+    _check_radius("rho", rho)
+    _check_radius("eta", eta)
     if adaptive and eta == 0:
         raise ValueError("eta must be > 0 with adaptive=True (T = |theta| + eta is 0 at a zero weight); "
                          "pass e.g. eta=0.01, or adaptive=False.")
-    _check_count("horizon", horizon, 1)
-    _check_count("num_envs", num_envs, 1)
+    _check_count("horizon", horizon, 1)  # num_envs: checked by the env
     for name, v in (("warmup", warmup), ("num_random", num_random), ("ascent_steps", ascent_steps)):
         _check_count(name, v, 0)
     reserved = sorted({"num_envs", "device", "seed", "requires_grad"} & set(env_kwargs or {}))

@@ -13,7 +13,7 @@ import torch
 
 from torchrl_shac.envs import get_env_class
 from torchrl_shac.evaluation.policies import load_policy
-from torchrl_shac.evaluation.sharpness import policy_sharpness
+from torchrl_shac.evaluation.sharpness import _check_radius, policy_sharpness
 from torchrl_shac.evaluation.sweeps import DEFAULT_NOISE_LEVELS, action_noise_sweep, physics_sweep, summarize
 
 __all__ = ["robustness_study", "write_figures_and_report", "degradation", "DEFAULT_CONTACT_FACTORS",
@@ -154,9 +154,8 @@ def _check_study_args(policies, rollouts, noise_levels, friction, contact_factor
         if values and not all(math.isfinite(float(x)) and float(x) > 0 for x in values):
             raise ValueError(f"{name} values must be finite and > 0 (compared on a log scale with the nominal "
                              f"value), got {list(values)!r}.")
-    if sharpness_rho is not None and (isinstance(sharpness_rho, bool) or not isinstance(sharpness_rho, (int, float))
-                                      or not (math.isfinite(sharpness_rho) and sharpness_rho >= 0)):
-        raise ValueError(f"sharpness_rho must be a finite float >= 0 or None (no sharpness), got {sharpness_rho!r}.")
+    if sharpness_rho is not None:
+        _check_radius("sharpness_rho", sharpness_rho, " or None (no sharpness)")
 
 
 def _noise_ends(levels: Sequence[float]) -> tuple[int, int]:
