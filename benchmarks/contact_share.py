@@ -95,8 +95,8 @@ def time_window(env, td, horizon: int, repeats: int) -> dict[str, float]:
             wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
             window()
             for r in wp.timing_end():
-                if r.name.startswith("control_step_kernel"):
-                    if "backward" in r.name:
+                if "control_step_kernel" in r.name:  # "forward kernel control_step_kernel_<hash>"
+                    if r.name.startswith("backward"):
                         bwd += r.elapsed
                     else:
                         fwd += r.elapsed
