@@ -123,9 +123,6 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         "benchmarks/precompile_cuda.py --block-dims")
     p.add_argument("--fast-math", action="store_true",
                    help="also measure the fused solver's kernel built with NVRTC's --use_fast_math (rows marked 'fm')")
-    p.add_argument("--parallel-subtrees", action="store_true",
-                   help="also measure the fused solver split over the root's subtrees "
-                        "(solver_options={'parallel_subtrees': True}, rows marked 'st')")
     p.add_argument("--raw-only", action="store_true", help="measure only the raw loop (and kernel times)")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
@@ -137,14 +134,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
         for solver in [s for s in args.solvers if s in supported] if supported else [None]:
             blocks = [b or None for b in args.block_dims or [0]] if solver == "fused" else [None]
             maths = [False, True] if solver == "fused" and args.fast_math else [False]
-            splits = [False, True] if solver == "fused" and args.parallel_subtrees else [False]
-            cases += [(name, solver, b, fm, st, n) for b in blocks for fm in maths for st in splits
-                      for n in args.num_envs]  # fmt: skip
-    for name, solver, block_dim, fast_math, split, n in cases:
+            cases += [(name, solver, b, fm, n) for b in blocks for fm in maths for n in args.num_envs]
+    for name, solver, block_dim, fast_math, n in cases:
             kwargs = {} if solver is None else {"solver": solver}
             options = {**({"block_dim": block_dim} if block_dim is not None else {}),
-                       **({"fast_math": True} if fast_math else {}),
-                       **({"parallel_subtrees": True} if split else {})}
+                       **({"fast_math": True} if fast_math else {})}
             if options:
                 kwargs["solver_options"] = options
             env = make_env(name, num_envs=n, device=device, seed=0, early_termination=False,
@@ -170,7 +164,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     print("|---|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         solver = (r["solver"] + (f" (block {r['block_dim']})" if "block_dim" in r else "")
-                  + (" fm" if r.get("fast_math") else "") + (" st" if r.get("parallel_subtrees") else ""))
+                  + (" fm" if r.get("fast_math") else ""))
         print(f"| {r['env']} | {solver} | {r['num_envs']} | {r.get('torchrl_fwd', float('nan')):,.0f} | "
               f"{r.get('torchrl_fwd_bwd', float('nan')):,.0f} | "
               f"{r['raw_fwd']:,.0f} | {r['raw_fwd_bwd']:,.0f} | {100 * r['wrapper_overhead']:.0f} % |")

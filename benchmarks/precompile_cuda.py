@@ -27,9 +27,6 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--fast-math", choices=["off", "on", "both"], default="off",
                    help="compile the default build, the --use_fast_math build "
                         "(solver_options={'fast_math': True}), or both")
-    p.add_argument("--parallel-subtrees", choices=["off", "on", "both"], default="off",
-                   help="compile the one-thread kernel, the kernels split over the root's subtrees "
-                        "(solver_options={'parallel_subtrees': True}), or both")
     args = p.parse_args(argv)
     os.environ["WARP_CACHE_PATH"] = os.path.abspath(args.cache)  # read when Warp initialises, below
     import warp as wp
@@ -37,20 +34,17 @@ def main(argv: list[str] | None = None) -> None:
     from torchrl_shac.envs import make_env
     from torchrl_shac.envs.fused import kernel_module
 
-    choice = {"off": [False], "on": [True], "both": [False, True]}
     for name in args.envs:
-        for split in choice[args.parallel_subtrees]:
-            env = make_env(name, num_envs=1, seed=0, solver_options={"parallel_subtrees": split})
-            for block_dim in args.block_dims:
-                for fast_math in choice[args.fast_math]:
-                    # the source the env built, compiled for CUDA
-                    module = kernel_module(env.sim.source, cpu=False, block_dim=block_dim or None,
-                                           fast_math=fast_math)  # fmt: skip
-                    t0 = time.perf_counter()
-                    wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
-                    print(json.dumps({"env": name, "block_dim": block_dim or 256, "fast_math": fast_math,
-                                      "parallel_subtrees": split, "module": module.__name__,
-                                      "compile_s": time.perf_counter() - t0}), flush=True)  # fmt: skip
+        env = make_env(name, num_envs=1, seed=0)
+        fast = {"off": [False], "on": [True], "both": [False, True]}[args.fast_math]
+        for block_dim in args.block_dims:
+            for fast_math in fast:
+                # the source the env built, compiled for CUDA
+                module = kernel_module(env.sim.source, cpu=False, block_dim=block_dim or None, fast_math=fast_math)
+                t0 = time.perf_counter()
+                wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
+                print(json.dumps({"env": name, "block_dim": block_dim or 256, "fast_math": fast_math,
+                                  "module": module.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
 
 
 if __name__ == "__main__":

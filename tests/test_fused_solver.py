@@ -158,8 +158,7 @@ def test_solver_argument_is_validated():
 
 
 def test_solver_options_are_validated_and_block_dim_changes_nothing_on_cpu():
-    takes = r"takes \['block_dim', 'fast_math', 'parallel_subtrees'\]"
-    with pytest.raises(ValueError, match=r"solver_options \['bogus'\].*" + takes):
+    with pytest.raises(ValueError, match=r"solver_options \['bogus'\].*takes \['block_dim', 'fast_math'\]"):
         make_env("ant", num_envs=1, solver_options={"bogus": 1})
     with pytest.raises(ValueError, match="not options of solver='newton'"):
         make_env("ant", num_envs=1, solver="newton", solver_options={"block_dim": 32})

@@ -64,16 +64,6 @@ def test_block_dim_does_not_change_the_results(name, block_dim):
     assert torch.equal(r_b, r) and torch.equal(g_b, g)
 
 
-@pytest.mark.parametrize("name", ["ant", "humanoid"])
-def test_parallel_subtrees_match_the_one_thread_kernel(name):
-    # solver_options={"parallel_subtrees": True}: the same equations in three kernels per substep
-    # (bit-identical on the CPU, tests/test_fused_subtrees.py); NVRTC compiles each kernel on its
-    # own, so its instruction choices (e.g. fused multiply-adds) may differ in the last bits
-    r_st, g_st, r, g = _variant_and_default(name, parallel_subtrees=True)
-    torch.testing.assert_close(r_st, r, rtol=1e-4, atol=1e-4)
-    torch.testing.assert_close(g_st, g, rtol=1e-3, atol=1e-4 * g.abs().max().item() + 1e-6)
-
-
 @pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant", "humanoid"] if n in list_envs()])
 def test_cuda_specs(name):
     check_env_specs(make_env(name, num_envs=8, device="cuda:0", seed=0))

@@ -371,26 +371,18 @@ class _Model:
         self.contacts = contact_points_from_shapes(b)
 
 
-def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool, bodies=None, loaded_bodies=None,
-                     contact_bodies=None) -> dict[int, list[str]]:
+def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool) -> dict[int, list[str]]:
     """Pass 1: forward kinematics, twists, bias accelerations and contacts, root to leaves; with
     ``dynamics`` also the body inertias and bias forces (``I_b``, ``p_b``), else the contact
-    wrenches about each body's COM (written to ``wrench``).
-
-    ``bodies`` (default: all) are the bodies whose kinematics are emitted (each one's parent
-    among them or the world); ``loaded_bodies`` (default: ``bodies``) those whose inertia and
-    bias force are, and of those ``contact_bodies`` (default: all) those whose contacts are."""
-    bodies = range(m.nb) if bodies is None else sorted(bodies)
-    loaded_bodies = bodies if loaded_bodies is None else sorted(loaded_bodies)
-    contact_bodies = set(loaded_bodies if contact_bodies is None else contact_bodies)
+    wrenches about each body's COM (written to ``wrench``)."""
     S_names: dict[int, list[str]] = {}  # body -> motion subspace column names
-    if m.floating and 0 in bodies:
+    if m.floating:
         emit(f"{I8}# FREE root: origin of the solve frame at its COM, twist (v_com, w)")
         emit(f"{I8}X_0 = wp.transform(wp.vec3(q_0, q_1, q_2), wp.quat(q_3, q_4, q_5, q_6))")
         emit(f"{I8}o = wp.transform_point(X_0, {_vec3(m.com[0])})")
         emit(f"{I8}v_0 = wp.spatial_vector(wp.vec3(qd_0, qd_1, qd_2), wp.vec3(qd_3, qd_4, qd_5))")
         emit(f"{I8}ab_0 = wp.spatial_vector()")
-    for b in bodies:
+    for b in range(m.nb):
         kind, lin, ang = m.kind[b]
         if kind == "free":
             continue
@@ -456,7 +448,7 @@ def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool, bodies=None, l
         emit(f"{I8}v_{b} = " + (f"v_{p} + vj_{b}" if p >= 0 else f"vj_{b}"))
         emit(f"{I8}c_{b} = crm(v_{b}, vj_{b}) + capp_{b}")
         emit(f"{I8}ab_{b} = " + (f"ab_{p} + c_{b}" if p >= 0 else f"c_{b}"))
-    for b in loaded_bodies:
+    for b in range(m.nb):
         if not dynamics:
             emit(f"{I8}cm_{b} = wp.transform_point(X_{b}, {_vec3(m.com[b])}) - o")
         else:
@@ -469,7 +461,7 @@ def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool, bodies=None, l
             emit(f"{I8}p_{b} = crf(v_{b}, I_{b} @ v_{b}) - wp.spatial_vector(fg_{b}, wp.cross(cm_{b}, fg_{b}))")
         # contacts of this body
         ct = m.contacts
-        pts = [i for i in range(ct.count) if int(ct.body[i]) == b] if b in contact_bodies else []
+        pts = [i for i in range(ct.count) if int(ct.body[i]) == b]
         for i in pts:
             emit(f"{I8}fc_{i}, cc_{i}, rc_{i} = ground_contact(X_{b}, {_vec3(ct.point[i])}, {_f(ct.radius[i])}, o, "
                  f"v_{b}, ab_{b}, ke, kd, kf, mu, dt_imp)")  # fmt: skip
@@ -811,44 +803,27 @@ class FusedArticulatedSim(ArticulationSolver):
             thread's long dependent chain per world, so these instructions' latency is much of its
             time; the results differ from the default build by float32 approximation error
             (measure with ``benchmarks/env_throughput.py --fast-math``). Off by default.
-        parallel_subtrees: split each substep over the subtrees hanging off the root: three
-            kernels per substep (up the subtrees, the root, down the subtrees), a thread per
-            subtree and world in the first and the last (:mod:`torchrl_shac.envs.fused_subtrees`).
-            The same equations; results within float32 rounding of the one-thread kernel. Pays
-            when the root has several subtrees of similar size (the Ant's four legs), and costs
-            ``3 * substeps`` launches per control step instead of one (cheap inside a replayed
-            CUDA graph). Off by default.
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
     #: keyword arguments beyond :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s (the
     #: envs' ``solver_options``)
-    options: tuple[str, ...] = ("block_dim", "fast_math", "parallel_subtrees")
+    options: tuple[str, ...] = ("block_dim", "fast_math")
 
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, fast_math: bool = False,
-                 parallel_subtrees: bool = False, **kwargs) -> None:
+                 **kwargs) -> None:
         if block_dim is not None and (isinstance(block_dim, bool) or not isinstance(block_dim, int)
                                       or not 1 <= block_dim <= 1024):
             raise ValueError(f"block_dim must be None or an int in [1, 1024], got {block_dim!r}.")
         if not isinstance(fast_math, bool):
             raise ValueError(f"fast_math must be True or False, got {fast_math!r}.")
-        if not isinstance(parallel_subtrees, bool):
-            raise ValueError(f"parallel_subtrees must be True or False, got {parallel_subtrees!r}.")
         super().__init__(template, **kwargs)
         self.block_dim = block_dim
         self.fast_math = fast_math
-        self.parallel_subtrees = parallel_subtrees
         gear, act_offset = kwargs["gear"], self.act_offset
-        if parallel_subtrees:
-            from torchrl_shac.envs.fused_subtrees import generate_subtree_kernel_source
-
-            self.source = generate_subtree_kernel_source(template, gear=gear, act_offset=act_offset,
-                                                         implicit=self.implicit_contact)
-        else:
-            self.source = generate_kernel_source(template, gear=gear, act_offset=act_offset,
-                                                 implicit=self.implicit_contact)
+        self.source = generate_kernel_source(template, gear=gear, act_offset=act_offset, implicit=self.implicit_contact)
         self._module = kernel_module(self.source, cpu=self.device.is_cpu, block_dim=block_dim, fast_math=fast_math)
-        self._kernel = None if parallel_subtrees else self._module.control_step_kernel
+        self._kernel = self._module.control_step_kernel
         self._scratch: dict[str, wp.array] = {}
 
     def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
@@ -898,9 +873,6 @@ class FusedArticulatedSim(ArticulationSolver):
         ``wp.Tape``) the substep states go to fresh buffers so that the tape's backward pass is
         exact."""
         qb, qdb = self._buffers(record)
-        if self.parallel_subtrees:
-            self._simulate_subtrees(action, joint_q, joint_qd, params, joint_q_out, joint_qd_out, qb, qdb, record)
-            return
         wp.launch(
             self._kernel,
             dim=self.num_envs,
@@ -910,50 +882,3 @@ class FusedArticulatedSim(ArticulationSolver):
             outputs=[joint_q_out, joint_qd_out],
             device=self.device,
         )  # fmt: skip
-
-    def _subtree_buffers(self, record: bool) -> tuple[wp.array, wp.array, wp.array]:
-        """``up``, ``down`` and ``acc`` of the subtree split, ``[slots, num_envs, width]``: a slot
-        per substep (fresh, zeroed gradients) while recording, else one reused slot."""
-        mod, n = self._module, self.num_envs
-        widths = (mod.UP, mod.DOWN, 6)
-        if record:
-            slots = self.substeps
-            dev = wp.device_to_torch(self.device)
-            total = slots * n * sum(widths)
-            data = torch.empty(total, dtype=torch.float32, device=dev)
-            grad = torch.zeros(total, dtype=torch.float32, device=dev)
-            out, start = [], 0
-            for width in widths:
-                size = slots * n * width
-                out.append(warp_view(data[start:start + size].view(slots, n, width),
-                                     grad[start:start + size].view(slots, n, width)))  # fmt: skip
-                start += size
-            return tuple(out)
-        if "up" not in self._scratch:
-            for key, width in zip(("up", "down", "acc"), widths, strict=True):
-                self._scratch[key] = wp.zeros((1, n, width), dtype=wp.float32, device=self.device)
-        return self._scratch["up"], self._scratch["down"], self._scratch["acc"]
-
-    def _simulate_subtrees(self, action, joint_q, joint_qd, params, joint_q_out, joint_qd_out, qb, qdb,
-                           record) -> None:
-        """``parallel_subtrees``: per substep the up, root and down kernels; substep ``s`` reads
-        the control step's input or the state slot ``s - 1`` and writes the next slot or the output."""
-        mod, n = self._module, self.num_envs
-        up, down, acc = self._subtree_buffers(record)
-        contact = [params["action_strength"], params["contact_ke"], params["contact_kd"], params["contact_kf"],
-                   params["contact_mu"]]  # fmt: skip
-        q, qd = joint_q, joint_qd
-        for s in range(self.substeps):
-            if s == self.substeps - 1:
-                q_next, qd_next = joint_q_out, joint_qd_out
-            else:
-                slot = s % qb.shape[0]
-                q_next, qd_next = qb[slot], qdb[slot]
-            k = s if record else 0
-            wp.launch(mod.subtree_up_kernel, dim=mod.NG * n, inputs=[q, qd, action, *contact, self.dt, n],
-                      outputs=[up[k], down[k]], device=self.device)  # fmt: skip
-            wp.launch(mod.root_kernel, dim=n, inputs=[q, qd, action, *contact, self.dt, up[k]],
-                      outputs=[acc[k], q_next, qd_next], device=self.device)  # fmt: skip
-            wp.launch(mod.subtree_down_kernel, dim=mod.NG * n, inputs=[q, qd, self.dt, n, down[k], acc[k]],
-                      outputs=[q_next, qd_next], device=self.device)  # fmt: skip
-            q, qd = q_next, qd_next
