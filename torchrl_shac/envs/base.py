@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import numbers
 import os
 from collections.abc import Mapping, Sequence
 
@@ -50,6 +49,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_shac._validation import is_int, is_integral
 from torchrl_shac.envs._bridge import WarpStepFunction, flat_float32, warp_stream, warp_view
 
 __all__ = ["WarpEnv", "resolve_device"]
@@ -126,16 +126,16 @@ class WarpEnv(EnvBase):
         stochastic_init: bool = True,
         seed: int | None = None,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        if not is_int(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}.")
         episode_length = self.default_episode_length if episode_length is None else episode_length
-        if isinstance(episode_length, bool) or not isinstance(episode_length, int) or episode_length < 1:
+        if not is_int(episode_length) or episode_length < 1:
             raise ValueError(f"episode_length must be a positive int, got {episode_length!r}.")
         for name, flag in (("requires_grad", requires_grad), ("early_termination", early_termination),
                            ("stochastic_init", stochastic_init)):
             if not isinstance(flag, bool):  # bool("false") would be True
                 raise ValueError(f"{name} must be True or False, got {flag!r}.")
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral)):
+        if seed is not None and not is_integral(seed):
             raise ValueError(f"seed must be an int or None, got {seed!r}.")
         dev = resolve_device(device)
         _init_warp()

@@ -63,6 +63,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from torchrl_shac._validation import is_int
 from torchrl_shac.envs._bridge import warp_view
 from torchrl_shac.envs.articulation import ArticulationSolver, contact_points_from_shapes
 
@@ -812,8 +813,7 @@ class FusedArticulatedSim(ArticulationSolver):
 
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, fast_math: bool = False,
                  **kwargs) -> None:
-        if block_dim is not None and (isinstance(block_dim, bool) or not isinstance(block_dim, int)
-                                      or not 1 <= block_dim <= 1024):
+        if block_dim is not None and (not is_int(block_dim) or not 1 <= block_dim <= 1024):
             raise ValueError(f"block_dim must be None or an int in [1, 1024], got {block_dim!r}.")
         if not isinstance(fast_math, bool):
             raise ValueError(f"fast_math must be True or False, got {fast_math!r}.")

@@ -25,6 +25,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import step_mdp
 
+from torchrl_shac._validation import is_int, is_real
 from torchrl_shac.envs import make_env
 
 __all__ = ["policy_sharpness"]
@@ -44,13 +45,13 @@ def _window_loss(env, policy, start: TensorDictBase, horizon: int) -> torch.Tens
 
 
 def _check_count(name: str, value: Any, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+    if not is_int(value) or value < minimum:
         raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}.")
 
 
 def _check_radius(name: str, value: Any, alternative: str = "") -> None:
     """A ball radius or offset: a finite number >= 0 (``alternative`` names what else is accepted)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
+    if not is_real(value) or not (math.isfinite(value) and value >= 0):
         raise ValueError(f"{name} must be a finite float >= 0{alternative}, got {value!r}.")
 
 

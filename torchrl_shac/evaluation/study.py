@@ -11,6 +11,7 @@ from typing import Any
 
 import torch
 
+from torchrl_shac._validation import is_int
 from torchrl_shac.envs import get_env_class
 from torchrl_shac.evaluation.policies import load_policy
 from torchrl_shac.evaluation.sharpness import _check_radius, policy_sharpness
@@ -146,7 +147,7 @@ def _check_study_args(policies, rollouts, noise_levels, friction, contact_factor
         if isinstance(paths, (str, Path)) or not list(paths):
             raise ValueError(f"policies[{label!r}] must be a non-empty list of checkpoint paths (one per seed), "
                              f"got {paths!r}.")
-    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+    if not is_int(rollouts) or rollouts < 1:
         raise ValueError(f"rollouts must be a positive int, got {rollouts!r}.")
     if not noise_levels or not all(0.0 <= float(x) <= 1.0 for x in noise_levels):
         raise ValueError(f"noise_levels must be a non-empty list of strengths in [0, 1], got {noise_levels!r}.")

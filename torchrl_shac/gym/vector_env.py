@@ -43,7 +43,6 @@ Python loop). It follows the ``gymnasium.vector.VectorEnv`` API of Gymnasium 1.x
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Mapping
 from typing import Any
 
@@ -57,6 +56,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, TensorSpec
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import step_mdp
+
+from torchrl_shac._validation import is_integral
 
 __all__ = ["WarpVectorEnv", "WarpGymEnv", "make_vector_env", "make_gym_env"]
 
@@ -108,7 +109,7 @@ def _single_box(spec: TensorSpec, what: str) -> spaces.Box:
 def _check_seed(seed: object) -> int | None:
     if seed is None:
         return None
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+    if not is_integral(seed):
         raise TypeError(
             f"seed must be an int or None, got {seed!r}: all worlds share one generator, so a list of "
             "per-world seeds is not supported."

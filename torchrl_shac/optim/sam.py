@@ -25,6 +25,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from torchrl_shac._validation import is_int
+
 __all__ = ["SAM", "ASAM", "LookSAM"]
 
 _TINY = 1e-12
@@ -319,7 +321,7 @@ class LookSAM(SAM):
         alpha: float = 0.7,
         **base_kwargs: Any,
     ) -> None:
-        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        if not is_int(k) or k < 1:
             raise ValueError(f"k must be an int >= 1, got k={k!r}; k=1 is plain SAM/ASAM, e.g. use k=5.")
         _check_nonneg("alpha", alpha, "use e.g. alpha=0.7")
         super().__init__(params, base_optimizer, rho=rho, adaptive=adaptive, eta=eta, **base_kwargs)

@@ -30,6 +30,8 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_shac._validation import is_int
+
 __all__ = ["ActorWindow"]
 
 
@@ -65,7 +67,7 @@ class ActorWindow:
     """
 
     def __init__(self, env: EnvBase, actor, loss, *, horizon: int, cuda_graph: bool = False) -> None:
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        if not is_int(horizon) or horizon < 1:
             raise ValueError(f"horizon must be a positive int, got {horizon!r}.")
         base = env.base_env if isinstance(env, TransformedEnv) else env
         if not hasattr(base, "reset_done"):

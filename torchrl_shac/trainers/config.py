@@ -8,6 +8,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from torchrl_shac._validation import is_int
+
 __all__ = ["RunConfig", "SHACConfig", "ENV_DEFAULTS", "config_from_args"]
 
 
@@ -54,9 +56,9 @@ class RunConfig:
         """Raise ``ValueError`` naming the first bad run field."""
         for name in ["eval_envs", "checkpoint_interval", "log_interval"]:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            if not is_int(v) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}.")
-        if isinstance(self.eval_interval, bool) or not isinstance(self.eval_interval, int) or self.eval_interval < 0:
+        if not is_int(self.eval_interval) or self.eval_interval < 0:
             raise ValueError(f"eval_interval must be an integer >= 0 (0 disables periodic evaluation), "
                              f"got {self.eval_interval!r}.")
         if self.time_limit_s is not None and not self.time_limit_s > 0:
@@ -169,7 +171,7 @@ class SHACConfig(RunConfig):
         positive_ints = ["num_envs", "horizon", "epochs", "critic_iterations", "critic_minibatches", "looksam_k"]
         for name in positive_ints:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            if not is_int(v) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}.")
         for name in ["actor_lr", "critic_lr", "min_lr"]:
             v = getattr(self, name)

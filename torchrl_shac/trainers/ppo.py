@@ -67,6 +67,7 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+from torchrl_shac._validation import is_int, is_real
 from torchrl_shac.envs import make_env
 from torchrl_shac.modules.networks import StateIndependentNormalScale
 from torchrl_shac.trainers.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
@@ -188,13 +189,13 @@ class PPOConfig(RunConfig):
         self._validate_run()
         for name in ["num_envs", "horizon", "epochs", "mini_epochs", "num_minibatches"]:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            if not is_int(v) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}.")
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be a non-empty tuple of positive sizes, got {self.hidden!r}.")
         for name in ["lr", "min_lr", "max_lr", "kl_threshold", "clip_epsilon", "reward_scale"]:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            if not is_real(v) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite float, got {v!r}.")
         if not self.min_lr <= self.lr <= self.max_lr:
             raise ValueError(f"lr must lie in [min_lr, max_lr] (the schedules stay in that range), got lr={self.lr}, "
@@ -204,7 +205,7 @@ class PPOConfig(RunConfig):
                              f"got {self.clip_epsilon!r}.")
         for name in ["critic_coef", "entropy_coef", "bounds_loss_coef"]:
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+            if not is_real(v) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite float >= 0, got {v!r}.")
         for name in ["gamma", "lmbda"]:
             v = getattr(self, name)

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import numbers
-
 import torch
+
+from torchrl_shac._validation import is_integral
 
 __all__ = ["OwnGenerator", "own_generator_transforms"]
 
@@ -63,7 +63,7 @@ class OwnGenerator:
         """
         if seed is None:
             seed = int(torch.randint(0, 2**62, (1,)).item())
-        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        if not is_integral(seed):
             raise TypeError(f"seed must be an int or None, got {seed!r}.")
         self._seed = int(seed)
         if self._generator is not None:

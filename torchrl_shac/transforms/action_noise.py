@@ -7,7 +7,6 @@ from the transform's own :class:`torch.Generator`; the rollout keeps the policy'
 from __future__ import annotations
 
 import math
-import numbers
 import warnings
 from collections.abc import Sequence
 
@@ -17,6 +16,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.envs.transforms import Transform
 
+from torchrl_shac._validation import is_real
 from torchrl_shac.transforms._seeding import OwnGenerator
 
 __all__ = ["NoisyActionTransform"]
@@ -36,7 +36,7 @@ def _validate_noise_strength(value: float | torch.Tensor) -> float | torch.Tenso
         return value.detach().clone()
     if isinstance(value, torch.Tensor):
         value = value.item()
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         raise TypeError(
             f"noise_strength must be a real number in [0, 1], got {type(value).__name__} {value!r}; "
             "pass a float such as noise_strength=0.1."

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import numbers
 from collections.abc import Collection, Mapping, Sequence
 
 import torch
@@ -16,13 +15,14 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
+from torchrl_shac._validation import is_integral, is_real
 from torchrl_shac.transforms._seeding import OwnGenerator
 
 __all__ = ["PhysicsVariation"]
 
 
 def _finite_float(what: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         raise TypeError(f"{what} must be a real number, got {type(value).__name__} {value!r}.")
     value = float(value)
     if not math.isfinite(value):
@@ -165,7 +165,7 @@ class PhysicsVariation(OwnGenerator, Transform):
             if len(axis) == 0:
                 raise ValueError(f"grid[{name!r}] is empty; give at least one value per grid axis.")
             self.grid_axes[name] = [_finite_float(f"grid[{name!r}][{i}]", v) for i, v in enumerate(axis)]
-        if isinstance(repeats, bool) or not isinstance(repeats, numbers.Integral) or repeats < 1:
+        if not is_integral(repeats) or repeats < 1:
             raise ValueError(f"repeats must be a positive int (worlds per grid point), got repeats={repeats!r}.")
         if repeats != 1 and not self.grid_axes:
             raise ValueError(f"repeats={repeats} only applies to a grid; pass grid={{...}} or leave repeats=1.")
