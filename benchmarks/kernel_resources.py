@@ -1,10 +1,13 @@
-"""Registers and per-thread local memory (stack frame, spills) of the fused solver's CUDA kernels.
+"""Registers, per-thread local memory (stack frame, spills) and code size of the fused solver's CUDA kernels.
 
     python benchmarks/kernel_resources.py --envs ant humanoid [--fast-math] [--out resources.json]
 
 No GPU needed: Warp's NVRTC writes the generated module's PTX for sm_``--arch``, and the CUDA
 toolkit's ``ptxas -v`` (``--ptxas``, default ``ptxas`` on ``PATH``) reports each kernel's
-registers, stack frame and spill bytes. The fused kernel runs one thread per world, so its stack
+registers, stack frame and spill bytes; the size of each kernel's machine code (SASS) is read
+from the cubin that ``ptxas`` writes (``readelf -S``: the kernel's ``.text`` section). Nsight
+Compute shows the fused kernel waiting mostly on instruction fetch (docs/solvers.md, *Profile*),
+so the code size is a GPU-free proxy for that wait. The fused kernel runs one thread per world, so its stack
 frame times the threads resident on one streaming multiprocessor (the CUDA block size at a few
 worlds) is what must fit in that SM's L1 cache for the spills not to go to L2; this is the number
 that ``FusedArticulatedSim``'s ``block_dim`` trades against (``env_throughput.py --block-dims``).
@@ -52,6 +55,14 @@ def parse_ptxas(text: str) -> list[dict]:
     return rows
 
 
+_TEXT = re.compile(r"\.text\.(\w+)\s+PROGBITS\s+\S+\s+\S+\s+([0-9a-fA-F]+)")
+
+
+def code_sizes(readelf_sections: str) -> dict[str, int]:
+    """Bytes of machine code per kernel, from ``readelf -S -W`` of a cubin (``.text.<kernel>``)."""
+    return {m.group(1): int(m.group(2), 16) for m in _TEXT.finditer(readelf_sections)}
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=["ant", "humanoid"])
@@ -80,9 +91,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         text = re.sub(r"^\.version \d+\.\d+", f".version {args.ptx_version}", text, count=1, flags=re.M)
         fixed = Path(cache) / f"{name}.ptx"
         fixed.write_text(text)
-        out = subprocess.run([args.ptxas, f"-arch=sm_{args.arch}", "-v", str(fixed), "-o", os.devnull],
+        cubin = Path(cache) / f"{name}.cubin"
+        out = subprocess.run([args.ptxas, f"-arch=sm_{args.arch}", "-v", str(fixed), "-o", str(cubin)],
                              capture_output=True, text=True, check=True)
+        sizes = code_sizes(subprocess.run(["readelf", "-S", "-W", str(cubin)], capture_output=True, text=True,
+                                          check=True).stdout)  # fmt: skip
         for r in parse_ptxas(out.stderr + out.stdout):
+            r["sass_bytes"] = sizes.get(r["kernel"])
             r.update(env=name, fast_math=args.fast_math, module=module.__name__, nvrtc_s=round(compile_s, 1))
             rows.append(r)
             print(json.dumps(r), flush=True)
