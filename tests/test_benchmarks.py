@@ -125,12 +125,39 @@ ptxas info    : Used 255 registers, used 0 barriers, 1584 bytes cumulative stack
     ]
 
 
+def _help_text(script: Path) -> str:
+    """``python SCRIPT --help``'s output, run in this process (``runpy``, as ``__main__``, with the
+    script's ``sys.argv``): the same top-level code and argument parser as the command, without a new
+    interpreter importing torch and the package again for each of the ten scripts (~4 s each on a
+    2-core machine). ``sys.argv``, ``sys.path`` and the scripts' own sibling modules in
+    ``sys.modules`` (``train_shac_asam.py`` puts ``examples/`` on the path and imports
+    ``train_shac``) are put back afterwards; the package modules a script imports stay loaded."""
+    import contextlib
+    import io
+    import runpy
+    import sys
+
+    path, modules, argv = list(sys.path), set(sys.modules), sys.argv
+    out = io.StringIO()
+    try:
+        sys.argv = [str(script), "--help"]
+        with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exit_info:
+            runpy.run_path(str(script), run_name="__main__")
+        assert exit_info.value.code in (0, None), f"{script.name} --help exited with {exit_info.value.code}"
+    finally:
+        sys.argv, sys.path[:] = argv, path
+        for name in set(sys.modules) - modules:
+            file = getattr(sys.modules[name], "__file__", None) or ""
+            if Path(file).resolve().parent == script.parent:
+                del sys.modules[name]
+    return out.getvalue()
+
+
 def test_gpu_suite_calls_existing_scripts_with_existing_flags():
     """Every ``python benchmarks/X.py`` / ``examples/X.py`` line of gpu_suite.sh names a script that exists
     and flags its ``--help`` lists, and the script (and stage_device.sh) parses (``bash -n``)."""
     import re
     import subprocess
-    import sys
 
     root = BENCH.parent
     suite = (BENCH / "gpu_suite.sh").read_text()
@@ -147,7 +174,6 @@ def test_gpu_suite_calls_existing_scripts_with_existing_flags():
     for script, args in calls:
         assert (root / script).is_file(), script
         if script not in helps:
-            helps[script] = subprocess.run([sys.executable, str(root / script), "--help"], cwd=root, check=True,
-                                           capture_output=True, text=True, timeout=300).stdout
+            helps[script] = _help_text(root / script)
         for flag in re.findall(r"(--[a-z][a-z-]*)", args):
             assert flag in helps[script], f"{script} has no {flag}"

@@ -147,25 +147,44 @@ def test_robustness_study_and_cli(trained, tmp_path, capsys):
     assert "![noise]" in (study / "report.md").read_text()
 
 
-def test_reproduce_paper_quick_end_to_end(tmp_path):
+def test_reproduce_paper_quick_end_to_end(tmp_path, monkeypatch, capsys):
     """One command trains SHAC, SHAC-ASAM, PPO (and a rho sweep), runs the study and writes the report."""
+    import os
     import subprocess
     import sys
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     out = tmp_path / "paper"
-    cmd = [sys.executable, str(root / "examples" / "reproduce_paper.py"), "--env", "cartpole_swingup", "--quick",
-           "--seeds", "1", "--rho-sweep", "0.5", "--out", str(out), "--jobs", "2"]
-    subprocess.run(cmd, check=True, cwd=root, capture_output=True, timeout=900)
+    args = ["--env", "cartpole_swingup", "--quick", "--seeds", "1", "--rho-sweep", "0.5", "--out", str(out),
+            "--jobs", "2"]
+    # two trainings at once on a 2-core machine: one torch thread each (with two each, they ran ~20x slower)
+    subprocess.run([sys.executable, str(root / "examples" / "reproduce_paper.py"), *args], check=True, cwd=root,
+                   capture_output=True, timeout=900, env={**os.environ, "OMP_NUM_THREADS": "1"})
     report = (out / "report.md").read_text()
     for section in ["Reward vs action noise", "Measured sharpness", "rho sweep", "Training time", "PPO", "SHAC-ASAM"]:
         assert section in report, section
     results = json.loads((out / "results.json").read_text())
     assert set(results["algorithms"]) == {"SHAC", "SHAC-ASAM (rho=0.75)", "PPO"}
-    # a second call finds every run finished and retrains nothing
-    done = subprocess.run(cmd, check=True, cwd=root, capture_output=True, text=True, timeout=900)
-    assert "train_shac" not in done.stdout
+    # a second call finds every run finished and retrains nothing: the same command, in this process, up to
+    # the end of its training step (run_all prints "+ <command>" for each run it starts; the study that
+    # follows is the one checked above)
+    mod = _reproduce_paper_module()
+    summaries, train = [], mod.run_all
+
+    class Trained(Exception):
+        pass
+
+    def run_all_then_stop(jobs, max_parallel):
+        summaries.extend(train(jobs, max_parallel))
+        raise Trained
+
+    monkeypatch.setattr(mod, "run_all", run_all_then_stop)
+    capsys.readouterr()
+    with pytest.raises(Trained):
+        mod.main(args)
+    assert "train_shac" not in capsys.readouterr().out
+    assert len(summaries) == 4 and all(s["epochs"] == s["target_epochs"] for s in summaries)
 
 
 def test_degradation_is_relative_to_each_algorithms_nominal_cell():

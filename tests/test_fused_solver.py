@@ -41,10 +41,14 @@ def _run(sim, actions, q, qd, params):
 
 
 def _pair(env, implicit: bool):
-    # Newton (like dflex) adds the FREE root's armature in twist coordinates at the world origin,
-    # the fused solver at the root COM (see envs/fused.py); without root armature they coincide
+    # Newton (like dflex) adds a FREE root's armature in twist coordinates at the world origin,
+    # the fused solver at the root COM (see envs/fused.py); without root armature they coincide.
+    # A planar root (Hopper, Cheetah: slide x, slide z, pitch, attached to the world) gets its
+    # armature in joint coordinates in both solvers, so those robots keep theirs: the comparison
+    # then covers the planar armature too, and the fused kernel is the env's own (already compiled).
     template = copy.deepcopy(env.sim.template)
-    template.joint_armature = [0.0] * 6 + list(template.joint_armature[6:])
+    if template.joint_type[0] == newton.JointType.FREE:
+        template.joint_armature = [0.0] * 6 + list(template.joint_armature[6:])
     kw = dict(num_envs=env.num_envs, device="cpu", substeps=1, frame_dt=env.sim.dt, gear=env.gear,
               act_offset=env.sim.act_offset, implicit_contact=implicit)  # fmt: skip
     return ArticulatedSim(template, **kw), FusedArticulatedSim(template, **kw)
