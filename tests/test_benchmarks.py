@@ -125,6 +125,19 @@ ptxas info    : Used 255 registers, used 0 barriers, 1584 bytes cumulative stack
     ]
 
 
+def test_kernel_resources_reads_machine_code_sizes_from_readelf():
+    # readelf -S -W of the fused Ant module's sm_90 cubin, shortened: the kernels' .text sections
+    text = """  [Nr] Name              Type            Address          Off    Size   ES Flg Lk Inf Al
+  [ 4] .nv.info.control_step_kernel_0cb3a6ff_cuda_kernel_forward CUDA_INFO 0000000000000000 000300 000070 00 0 3 4
+  [ 9] .text.control_step_kernel_0cb3a6ff_cuda_kernel_backward PROGBITS 0000000000000000 03a100 0cc780 00  AX  3 0 128
+  [10] .text.control_step_kernel_0cb3a6ff_cuda_kernel_forward PROGBITS 0000000000000000 000a00 039680 00  AX  3 0 128
+"""
+    assert _load("kernel_resources").code_sizes(text) == {
+        "control_step_kernel_0cb3a6ff_cuda_kernel_backward": 837504,
+        "control_step_kernel_0cb3a6ff_cuda_kernel_forward": 235136,
+    }
+
+
 def _help_text(script: Path) -> str:
     """``python SCRIPT --help``'s output, run in this process (``runpy``, as ``__main__``, with the
     script's ``sys.argv``): the same top-level code and argument parser as the command, without a new
