@@ -71,12 +71,23 @@ def finished(out: Path, args: list[str] | None = None) -> dict | None:
     return s
 
 
+def child_env(max_parallel: int) -> dict[str, str]:
+    """The environment of a training subprocess: this one's, with ``OMP_NUM_THREADS`` set to an
+    equal share of the CPU cores among ``max_parallel`` concurrent runs unless the user set it.
+    Two runs with two torch threads each on a 2-core machine trained about 20 times slower than
+    with one thread each."""
+    env = dict(os.environ)
+    env.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // max(1, max_parallel))))
+    return env
+
+
 def run_all(jobs: list[tuple[str, Path, list[str]]], max_parallel: int) -> list[dict]:
     """Run the training examples ``(script, out_dir, args)`` whose summaries are missing or
     unfinished, at most ``max_parallel`` at a time (one device can run several: the small SHAC
     worlds leave a GPU mostly idle); return every job's summary, in order.
 
-    A ``SIGTERM`` or ``Ctrl-C`` of this script is passed on to the running trainers as a ``SIGTERM``
+    Each run gets an equal share of the CPU's threads (:func:`child_env`). A ``SIGTERM`` or
+    ``Ctrl-C`` of this script is passed on to the running trainers as a ``SIGTERM``
     (they run in sessions of their own, so a terminal's Ctrl-C does not reach them directly):
     each finishes its epoch, checkpoints and stops; rerunning resumes them.
 
@@ -98,7 +109,7 @@ def run_all(jobs: list[tuple[str, Path, list[str]]], max_parallel: int) -> list[
                 _, script, out, args = pending.pop(0)
                 cmd = [sys.executable, str(HERE / script), *args, "--out", str(out), "--progress-bar", "false"]
                 print("+", " ".join(cmd), flush=True)
-                running.append((subprocess.Popen(cmd, start_new_session=True), cmd))
+                running.append((subprocess.Popen(cmd, start_new_session=True, env=child_env(max_parallel)), cmd))
             time.sleep(0.5)
             for proc, cmd in [r for r in running if r[0].poll() is not None]:
                 running.remove((proc, cmd))

@@ -210,6 +210,15 @@ def test_reproduce_paper_reports_failed_runs(tmp_path):
         mod.run_all(jobs, 2)
 
 
+def test_reproduce_paper_shares_the_cpu_threads_between_its_runs(monkeypatch):
+    mod = _reproduce_paper_module()
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(mod.os, "cpu_count", lambda: 8)
+    assert mod.child_env(2)["OMP_NUM_THREADS"] == "4" and mod.child_env(16)["OMP_NUM_THREADS"] == "1"
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")  # the user's choice is kept
+    assert mod.child_env(2)["OMP_NUM_THREADS"] == "3"
+
+
 def test_reproduce_paper_mps_without_the_service_says_so(monkeypatch):
     import importlib.util
     from pathlib import Path
