@@ -482,156 +482,6 @@ def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool) -> dict[int, l
     return S_names
 
 
-def _emit_joint_forces(m: _Model, emit, I8: str, bodies, act_dof: dict[int, str]) -> None:
-    """The generalized forces ``tau_d`` of the joints of ``bodies`` (passive forces plus actuation)."""
-    emit(f"{I8}# generalized forces of the joints")
-    for b in bodies:
-        if m.kind[b][0] == "free":
-            continue
-        _, lin, ang = m.kind[b]
-        qs, ds = m.q_start[b], m.qd_start[b]
-        for i in range(lin + ang):
-            d, c = ds + i, qs + i
-            terms = [
-                f"joint_passive_force(q_{c}, qd_{d}, {_f(m.lower[d])}, {_f(m.upper[d])}, {_f(m.limit_ke[d])}, "
-                f"{_f(m.limit_kd[d])}, {_f(m.damping[d])}, {_f(m.stiffness[d])}, {_f(m.rest_q[c])})"
-            ]
-            if d in act_dof:
-                terms.append(act_dof[d])
-            emit(f"{I8}tau_{d} = " + " + ".join(terms))
-
-
-def _emit_articulated_inertias(m: _Model, emit, I8: str, bodies, S_names: dict[int, list[str]]) -> None:
-    """Pass 2 over ``bodies``, leaves to root: ``IA_b, pA_b`` from the body's own ``I_b, p_b``
-    and its children's ``Ia_c, pa_c`` (variables that must exist: computed here for children in
-    ``bodies``, read from elsewhere for the others), then the joint's elimination (``U, u, Dinv,
-    V``) and, except for the root, what the body passes to its parent (``Ia_b, pa_b``)."""
-    children = {b: [c for c in range(1, m.nb) if m.parent[c] == b] for b in range(m.nb)}
-    emit(f"{I8}# articulated-body inertias, leaves to root")
-    for b in sorted(bodies, reverse=True):
-        kids = children[b]
-        if kids:
-            emit(f"{I8}IA_{b} = I_{b} + " + " + ".join(f"Ia_{c}" for c in kids))
-            emit(f"{I8}pA_{b} = p_{b} + " + " + ".join(f"pa_{c}" for c in kids))
-        else:
-            emit(f"{I8}IA_{b} = I_{b}")
-            emit(f"{I8}pA_{b} = p_{b}")
-        if m.kind[b][0] == "free":
-            continue
-        _, lin, ang = m.kind[b]
-        k = lin + ang
-        ds = m.qd_start[b]
-        S = S_names[b]
-        for i in range(k):
-            emit(f"{I8}U_{b}_{i} = IA_{b} @ {S[i]}")
-            emit(f"{I8}u_{b}_{i} = tau_{ds + i} - wp.dot({S[i]}, pA_{b})")
-        diag = [f"{_f(m.armature[ds + i])} + dt_imp * {_f(m.damping[ds + i])}" for i in range(k)]
-        if k == 1:
-            emit(f"{I8}Dinv_{b} = 1.0 / (wp.dot({S[0]}, U_{b}_0) + {diag[0]})")
-            emit(f"{I8}V_{b}_0 = U_{b}_0 * Dinv_{b}")
-        else:
-            entries = []
-            for r in range(k):
-                for c in range(k):
-                    e = f"wp.dot({S[r]}, U_{b}_{c})"
-                    if r == c:
-                        e += f" + {diag[r]}"
-                    entries.append(e)
-            emit(f"{I8}Dinv_{b} = wp.inverse(wp.mat{k}{k}({', '.join(entries)}))")
-            for r in range(k):
-                emit(f"{I8}V_{b}_{r} = " + " + ".join(f"U_{b}_{c} * Dinv_{b}[{r}, {c}]" for c in range(k)))
-        if b == 0:
-            continue  # a world-attached root: nothing to pass on
-        emit(f"{I8}Ia_{b} = IA_{b} - (" + " + ".join(f"wp.outer(U_{b}_{r}, V_{b}_{r})" for r in range(k)) + ")")
-        emit(f"{I8}pa_{b} = pA_{b} + Ia_{b} @ c_{b} + " + " + ".join(f"V_{b}_{r} * u_{b}_{r}" for r in range(k)))
-
-
-def _emit_accelerations(m: _Model, emit, I8: str, bodies, S_names: dict[int, list[str]]) -> None:
-    """Pass 3 over ``bodies``, root to leaves: the FREE root's ``acc_0`` (when body 0 is in
-    ``bodies``), each joint's ``qdd`` and each body's ``acc_b`` (the parent's ``acc_p`` must exist)."""
-    emit(f"{I8}# accelerations, root to leaves")
-    bodies = sorted(bodies)
-    if m.floating and 0 in bodies:
-        arm0 = [_f(m.armature[i]) for i in range(6)]
-        emit(f"{I8}D_0 = IA_0 + wp.spatial_matrix("
-             f"{', '.join(arm0[r] if r == c else '0.0' for r in range(6) for c in range(6))})")  # fmt: skip
-        emit(f"{I8}acc_0 = solve6(D_0, -pA_0)")
-    for b in bodies:
-        if m.kind[b][0] == "free":
-            continue
-        _, lin, ang = m.kind[b]
-        k = lin + ang
-        ds = m.qd_start[b]
-        p = m.parent[b]
-        emit(f"{I8}ap_{b} = " + (f"acc_{p} + c_{b}" if p >= 0 else f"c_{b}"))  # the world does not accelerate
-        if k == 1:
-            emit(f"{I8}qdd_{ds} = Dinv_{b} * (u_{b}_0 - wp.dot(U_{b}_0, ap_{b}))")
-        else:
-            for r in range(k):
-                emit(f"{I8}e_{b}_{r} = u_{b}_{r} - wp.dot(U_{b}_{r}, ap_{b})")
-            for r in range(k):
-                emit(f"{I8}qdd_{ds + r} = " + " + ".join(f"Dinv_{b}[{r}, {c}] * e_{b}_{c}" for c in range(k)))
-        emit(f"{I8}acc_{b} = ap_{b} + " + " + ".join(f"{S_names[b][r]} * qdd_{ds + r}" for r in range(k)))
-
-
-def _emit_integration(m: _Model, emit, I8: str, bodies) -> tuple[list[tuple[int, str]], list[tuple[int, str]]]:
-    """Semi-implicit Euler for the joints of ``bodies``; returns the new ``(coordinate index,
-    expression)`` and ``(dof index, expression)`` pairs in index order."""
-    outs_q: list[tuple[int, str]] = []
-    outs_qd: list[tuple[int, str]] = []
-    bodies = sorted(bodies)
-    if m.floating and 0 in bodies:
-        emit(f"{I8}# semi-implicit Euler; the FREE root at its COM (Newton's FREE joint)")
-        emit(f"{I8}w0 = wp.vec3(qd_3, qd_4, qd_5)")
-        emit(f"{I8}vc0 = wp.vec3(qd_0, qd_1, qd_2)")
-        emit(f"{I8}w_new = w0 + wp.spatial_bottom(acc_0) * dt")
-        emit(f"{I8}vc_new = vc0 + (wp.spatial_top(acc_0) + wp.cross(w0, vc0)) * dt")
-        emit(f"{I8}r0 = wp.quat(q_3, q_4, q_5, q_6)")
-        emit(f"{I8}r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))")
-        emit(f"{I8}x_new = o + vc_new * dt - wp.quat_rotate(r_new, {_vec3(m.com[0])})")
-        outs_q += list(enumerate(["x_new[0]", "x_new[1]", "x_new[2]", "r_new[0]", "r_new[1]", "r_new[2]", "r_new[3]"]))
-        outs_qd += list(enumerate(["vc_new[0]", "vc_new[1]", "vc_new[2]", "w_new[0]", "w_new[1]", "w_new[2]"]))
-    else:
-        emit(f"{I8}# semi-implicit Euler")
-    for b in bodies:
-        if m.kind[b][0] == "free":
-            continue
-        _, lin, ang = m.kind[b]
-        qs, ds = m.q_start[b], m.qd_start[b]
-        for i in range(lin + ang):
-            emit(f"{I8}qdn_{ds + i} = qd_{ds + i} + qdd_{ds + i} * dt")
-            emit(f"{I8}qn_{qs + i} = q_{qs + i} + qdn_{ds + i} * dt")
-            outs_q.append((qs + i, f"qn_{qs + i}"))
-            outs_qd.append((ds + i, f"qdn_{ds + i}"))
-    return outs_q, outs_qd
-
-
-def _emit_contact_wrench_kernel(m: _Model, emit) -> None:
-    """The diagnostics kernel: the contact wrenches of a state (forward only)."""
-    I4 = "    "
-    emit("")
-    emit("")
-    emit("@wp.kernel(enable_backward=False)")
-    emit("def contact_wrench_kernel(")
-    emit("    joint_q: wp.array(dtype=wp.float32),")
-    emit("    joint_qd: wp.array(dtype=wp.float32),")
-    emit("    contact_ke: wp.array(dtype=wp.float32),")
-    emit("    contact_kd: wp.array(dtype=wp.float32),")
-    emit("    contact_kf: wp.array(dtype=wp.float32),")
-    emit("    contact_mu: wp.array(dtype=wp.float32),")
-    emit("    wrench: wp.array(dtype=wp.spatial_vector),")
-    emit("):")
-    emit(f"{I4}w = wp.tid()")
-    for k in ("ke", "kd", "kf", "mu"):
-        emit(f"{I4}{k} = contact_{k}[w]")
-    emit(f"{I4}dt_imp = 0.0")
-    for i in range(m.nq):
-        emit(f"{I4}q_{i} = joint_q[w * NQ + {i}]")
-    for i in range(m.nd):
-        emit(f"{I4}qd_{i} = joint_qd[w * ND + {i}]")
-    _emit_kinematics(m, emit, I4, dynamics=False)
-
-
 def generate_kernel_source(
     builder: newton.ModelBuilder, *, gear: Sequence[float], act_offset: int = 6, implicit: bool = True
 ) -> str:
@@ -702,13 +552,109 @@ def generate_kernel_source(
 
     S_names = _emit_kinematics(m, emit, I8, dynamics=True)
 
-    _emit_joint_forces(m, emit, I8, range(nb), act_dof)
-    _emit_articulated_inertias(m, emit, I8, range(nb), S_names)
-    _emit_accelerations(m, emit, I8, range(nb), S_names)
-    outs = _emit_integration(m, emit, I8, range(nb))
-    outs_q = [e for _, e in outs[0]]
-    outs_qd = [e for _, e in outs[1]]
-    assert [i for i, _ in outs[0]] == list(range(nq)) and [i for i, _ in outs[1]] == list(range(nd))
+    jointed = [b for b in range(nb) if m.kind[b][0] != "free"]  # bodies whose joint ABA eliminates
+    # ---- joint forces
+    emit(f"{I8}# generalized forces of the joints")
+    for b in jointed:
+        _, lin, ang = m.kind[b]
+        qs, ds = m.q_start[b], m.qd_start[b]
+        for i in range(lin + ang):
+            d, c = ds + i, qs + i
+            terms = [
+                f"joint_passive_force(q_{c}, qd_{d}, {_f(m.lower[d])}, {_f(m.upper[d])}, {_f(m.limit_ke[d])}, "
+                f"{_f(m.limit_kd[d])}, {_f(m.damping[d])}, {_f(m.stiffness[d])}, {_f(m.rest_q[c])})"
+            ]
+            if d in act_dof:
+                terms.append(act_dof[d])
+            emit(f"{I8}tau_{d} = " + " + ".join(terms))
+
+    # ---- pass 2: articulated inertias, leaves to root
+    children = {b: [c for c in range(1, nb) if m.parent[c] == b] for b in range(nb)}
+    emit(f"{I8}# articulated-body inertias, leaves to root")
+    for b in range(nb - 1, -1, -1):
+        kids = children[b]
+        if kids:
+            emit(f"{I8}IA_{b} = I_{b} + " + " + ".join(f"Ia_{c}" for c in kids))
+            emit(f"{I8}pA_{b} = p_{b} + " + " + ".join(f"pa_{c}" for c in kids))
+        else:
+            emit(f"{I8}IA_{b} = I_{b}")
+            emit(f"{I8}pA_{b} = p_{b}")
+        if m.kind[b][0] == "free":
+            continue
+        _, lin, ang = m.kind[b]
+        k = lin + ang
+        ds = m.qd_start[b]
+        S = S_names[b]
+        for i in range(k):
+            emit(f"{I8}U_{b}_{i} = IA_{b} @ {S[i]}")
+            emit(f"{I8}u_{b}_{i} = tau_{ds + i} - wp.dot({S[i]}, pA_{b})")
+        diag = [f"{_f(m.armature[ds + i])} + dt_imp * {_f(m.damping[ds + i])}" for i in range(k)]
+        if k == 1:
+            emit(f"{I8}Dinv_{b} = 1.0 / (wp.dot({S[0]}, U_{b}_0) + {diag[0]})")
+            emit(f"{I8}V_{b}_0 = U_{b}_0 * Dinv_{b}")
+        else:
+            entries = []
+            for r in range(k):
+                for c in range(k):
+                    e = f"wp.dot({S[r]}, U_{b}_{c})"
+                    if r == c:
+                        e += f" + {diag[r]}"
+                    entries.append(e)
+            emit(f"{I8}Dinv_{b} = wp.inverse(wp.mat{k}{k}({', '.join(entries)}))")
+            for r in range(k):
+                emit(f"{I8}V_{b}_{r} = " + " + ".join(f"U_{b}_{c} * Dinv_{b}[{r}, {c}]" for c in range(k)))
+        if b == 0:
+            break  # a world-attached root: nothing to pass on
+        emit(f"{I8}Ia_{b} = IA_{b} - (" + " + ".join(f"wp.outer(U_{b}_{r}, V_{b}_{r})" for r in range(k)) + ")")
+        emit(f"{I8}pa_{b} = pA_{b} + Ia_{b} @ c_{b} + " + " + ".join(f"V_{b}_{r} * u_{b}_{r}" for r in range(k)))
+
+    # ---- pass 3: accelerations, root to leaves
+    emit(f"{I8}# accelerations, root to leaves")
+    if m.floating:
+        arm0 = [_f(m.armature[i]) for i in range(6)]
+        emit(f"{I8}D_0 = IA_0 + wp.spatial_matrix("
+             f"{', '.join(arm0[r] if r == c else '0.0' for r in range(6) for c in range(6))})")  # fmt: skip
+        emit(f"{I8}acc_0 = solve6(D_0, -pA_0)")
+    for b in jointed:
+        _, lin, ang = m.kind[b]
+        k = lin + ang
+        ds = m.qd_start[b]
+        p = m.parent[b]
+        emit(f"{I8}ap_{b} = " + (f"acc_{p} + c_{b}" if p >= 0 else f"c_{b}"))  # the world does not accelerate
+        if k == 1:
+            emit(f"{I8}qdd_{ds} = Dinv_{b} * (u_{b}_0 - wp.dot(U_{b}_0, ap_{b}))")
+        else:
+            for r in range(k):
+                emit(f"{I8}e_{b}_{r} = u_{b}_{r} - wp.dot(U_{b}_{r}, ap_{b})")
+            for r in range(k):
+                emit(f"{I8}qdd_{ds + r} = " + " + ".join(f"Dinv_{b}[{r}, {c}] * e_{b}_{c}" for c in range(k)))
+        emit(f"{I8}acc_{b} = ap_{b} + " + " + ".join(f"{S_names[b][r]} * qdd_{ds + r}" for r in range(k)))
+
+    # ---- integration
+    outs_q: list[str] = []
+    outs_qd: list[str] = []
+    if m.floating:
+        emit(f"{I8}# semi-implicit Euler; the FREE root at its COM (Newton's FREE joint)")
+        emit(f"{I8}w0 = wp.vec3(qd_3, qd_4, qd_5)")
+        emit(f"{I8}vc0 = wp.vec3(qd_0, qd_1, qd_2)")
+        emit(f"{I8}w_new = w0 + wp.spatial_bottom(acc_0) * dt")
+        emit(f"{I8}vc_new = vc0 + (wp.spatial_top(acc_0) + wp.cross(w0, vc0)) * dt")
+        emit(f"{I8}r0 = wp.quat(q_3, q_4, q_5, q_6)")
+        emit(f"{I8}r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))")
+        emit(f"{I8}x_new = o + vc_new * dt - wp.quat_rotate(r_new, {_vec3(m.com[0])})")
+        outs_q += ["x_new[0]", "x_new[1]", "x_new[2]", "r_new[0]", "r_new[1]", "r_new[2]", "r_new[3]"]
+        outs_qd += ["vc_new[0]", "vc_new[1]", "vc_new[2]", "w_new[0]", "w_new[1]", "w_new[2]"]
+    else:
+        emit(f"{I8}# semi-implicit Euler")
+    for b in jointed:
+        _, lin, ang = m.kind[b]
+        qs, ds = m.q_start[b], m.qd_start[b]
+        for i in range(lin + ang):
+            emit(f"{I8}qdn_{ds + i} = qd_{ds + i} + qdd_{ds + i} * dt")
+            emit(f"{I8}qn_{qs + i} = q_{qs + i} + qdn_{ds + i} * dt")
+            outs_q.append(f"qn_{qs + i}")
+            outs_qd.append(f"qdn_{ds + i}")
+    assert len(outs_q) == nq and len(outs_qd) == nd
     emit(f"{I8}if s < num_substeps - 1:")
     for i, e in enumerate(outs_q):
         emit(f"{I8}{I4}q_buf[so, w * NQ + {i}] = {e}")
@@ -719,7 +665,28 @@ def generate_kernel_source(
         emit(f"{I8}{I4}q_out[w * NQ + {i}] = {e}")
     for i, e in enumerate(outs_qd):
         emit(f"{I8}{I4}qd_out[w * ND + {i}] = {e}")
-    _emit_contact_wrench_kernel(m, emit)
+    # ---- diagnostics: contact wrenches of a state (forward only)
+    emit("")
+    emit("")
+    emit("@wp.kernel(enable_backward=False)")
+    emit("def contact_wrench_kernel(")
+    emit("    joint_q: wp.array(dtype=wp.float32),")
+    emit("    joint_qd: wp.array(dtype=wp.float32),")
+    emit("    contact_ke: wp.array(dtype=wp.float32),")
+    emit("    contact_kd: wp.array(dtype=wp.float32),")
+    emit("    contact_kf: wp.array(dtype=wp.float32),")
+    emit("    contact_mu: wp.array(dtype=wp.float32),")
+    emit("    wrench: wp.array(dtype=wp.spatial_vector),")
+    emit("):")
+    emit(f"{I4}w = wp.tid()")
+    for k in ("ke", "kd", "kf", "mu"):
+        emit(f"{I4}{k} = contact_{k}[w]")
+    emit(f"{I4}dt_imp = 0.0")
+    for i in range(nq):
+        emit(f"{I4}q_{i} = joint_q[w * NQ + {i}]")
+    for i in range(nd):
+        emit(f"{I4}qd_{i} = joint_qd[w * ND + {i}]")
+    _emit_kinematics(m, emit, I4, dynamics=False)
     return "\n".join(L) + "\n"
 
 
