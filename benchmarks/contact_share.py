@@ -80,17 +80,22 @@ def time_window(env, td, horizon: int, repeats: int) -> dict[str, float]:
     actions.requires_grad_(True)
     params = [td["params", k] for k in env.param_keys]
 
-    def window():
+    def window() -> tuple[float, float]:
+        """One forward+backward window; its host time (ms) up to the backward call and after it."""
         states = [td["state", k].clone() for k in env.state_keys]
+        t0 = time.perf_counter()
         for t in range(horizon):
             states = list(WarpStepFunction.apply(env, actions[t], *states, *params)[: len(states)])
-        sum(s.sum() for s in states).backward()
+        loss = sum(s.sum() for s in states)
+        t1 = time.perf_counter()
+        loss.backward()
+        return (t1 - t0) * 1e3, (time.perf_counter() - t1) * 1e3
 
     window()  # warm-up: module load, allocator
     cuda = env.device.type == "cuda"
     fwd = bwd = 0.0
     for _ in range(repeats):
-        if cuda:
+        if cuda:  # the kernels' GPU time, not the host's
             torch.cuda.synchronize(env.device)
             wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
             window()
@@ -101,15 +106,8 @@ def time_window(env, td, horizon: int, repeats: int) -> dict[str, float]:
                     else:
                         fwd += r.elapsed
         else:  # CPU: the kernels are most of the window's time; split it at the backward call
-            states = [td["state", k].clone() for k in env.state_keys]
-            t0 = time.perf_counter()
-            for t in range(horizon):
-                states = list(WarpStepFunction.apply(env, actions[t], *states, *params)[: len(states)])
-            loss = sum(s.sum() for s in states)
-            t1 = time.perf_counter()
-            loss.backward()
-            fwd += (t1 - t0) * 1e3
-            bwd += (time.perf_counter() - t1) * 1e3
+            f, b = window()
+            fwd, bwd = fwd + f, bwd + b
     n = horizon * repeats
     return {"forward_ms_per_step": fwd / n, "backward_ms_per_step": bwd / n}
 
