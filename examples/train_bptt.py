@@ -17,6 +17,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from train_shac import main  # noqa: E402
 
+from torchrl_shac._validation import is_int  # noqa: E402
 from torchrl_shac.envs import get_env_class  # noqa: E402
 
 
@@ -34,7 +35,7 @@ def episode_horizon(argv: list[str]) -> dict:
         length = get_env_class(known.env).default_episode_length if length is None else length
     except (ValueError, AttributeError):
         return {}
-    return {"horizon": length} if isinstance(length, int) and not isinstance(length, bool) and length >= 1 else {}
+    return {"horizon": length} if is_int(length) and length >= 1 else {}
 
 
 if __name__ == "__main__":

@@ -49,7 +49,6 @@ Design decisions (where this differs from, or pins down, rl_games):
 from __future__ import annotations
 
 import math
-import numbers
 import os
 import time
 from dataclasses import dataclass
@@ -67,7 +66,7 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from torchrl_shac._validation import is_int, is_real
+from torchrl_shac._validation import is_int, is_integral, is_real
 from torchrl_shac.envs import make_env
 from torchrl_shac.modules.networks import StateIndependentNormalScale
 from torchrl_shac.trainers.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
@@ -83,11 +82,6 @@ HIDDEN_KEY = "hidden"
 
 
 # ---------------------------------------------------------------------------------------------- config
-def _is_number(v: Any) -> bool:
-    """A real number that is not a bool (``True`` would pass as 1)."""
-    return isinstance(v, numbers.Real) and not isinstance(v, bool)
-
-
 @dataclass
 class PPOConfig(RunConfig):
     """PPO baseline configuration (rl_games ``a2c_continuous`` as in DiffRL's ``cfg/ppo``).
@@ -169,7 +163,7 @@ class PPOConfig(RunConfig):
 
     def __post_init__(self) -> None:
         if isinstance(self.hidden, (str, bytes)) or not isinstance(self.hidden, (tuple, list)) or not all(
-                isinstance(h, numbers.Integral) and not isinstance(h, bool) for h in self.hidden):
+                is_integral(h) for h in self.hidden):
             raise ValueError(f"hidden must be a tuple of int layer sizes, e.g. (256, 128), got {self.hidden!r}.")
         self.hidden = tuple(int(h) for h in self.hidden)
         self.validate()
@@ -209,13 +203,13 @@ class PPOConfig(RunConfig):
                 raise ValueError(f"{name} must be a finite float >= 0, got {v!r}.")
         for name in ["gamma", "lmbda"]:
             v = getattr(self, name)
-            if not _is_number(v) or not (0.0 <= v <= 1.0):
+            if not is_real(v) or not (0.0 <= v <= 1.0):
                 raise ValueError(f"{name} must be a float in [0, 1], got {v!r}.")
-        if not _is_number(self.init_log_std) or not math.isfinite(self.init_log_std):
+        if not is_real(self.init_log_std) or not math.isfinite(self.init_log_std):
             raise ValueError(f"init_log_std must be a finite float, got {self.init_log_std!r}.")
         for name in ["obs_clip", "grad_norm"]:
             v = getattr(self, name)
-            if v is not None and not (_is_number(v) and v > 0):
+            if v is not None and not (is_real(v) and v > 0):
                 raise ValueError(f"{name} must be > 0 or None (disabled), got {v!r}.")
         choices = {"lr_schedule": ("adaptive", "linear", "constant")}
         for name, allowed in choices.items():
