@@ -27,8 +27,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--steps", type=int, default=3)
     p.add_argument("--device", default="cuda:0")
+    p.add_argument("--solver", default=None, help="the env's solver= (default: its default, fused)")
     args = p.parse_args(argv)
-    env = make_env(args.env, num_envs=args.num_envs, device=args.device, seed=0)
+    kw = {} if args.solver is None else {"solver": args.solver}
+    env = make_env(args.env, num_envs=args.num_envs, device=args.device, seed=0, **kw)
     td = env.reset()
     states = [td["state", k] for k in env.state_keys]
     params = [td["params", k] for k in env.param_keys]

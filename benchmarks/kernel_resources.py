@@ -68,6 +68,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--envs", nargs="+", default=["ant", "humanoid"])
     p.add_argument("--arch", type=int, default=90)
     p.add_argument("--fast-math", action="store_true", help="the --use_fast_math build (solver_options)")
+    p.add_argument("--solver", choices=["fused", "table"], default="fused",
+                   help="fused: the env's generated module; table: the one table-driven module (the same for every env)")
     p.add_argument("--ptxas", default="ptxas")
     p.add_argument("--ptx-version", default="9.0", help="PTX ISA version the installed ptxas accepts")
     p.add_argument("--out", default=None)
@@ -82,7 +84,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     rows = []
     for name in args.envs:
         env = make_env(name, num_envs=1, seed=0)
-        module = kernel_module(env.sim.source, cpu=False, fast_math=args.fast_math)
+        if args.solver == "table":
+            import torchrl_shac.envs.table as module
+        else:
+            module = kernel_module(env.sim.source, cpu=False, fast_math=args.fast_math)
         t0 = time.perf_counter()
         wp.compile_aot_module(module, arch=args.arch, use_ptx=True, module_dir=None)
         compile_s = time.perf_counter() - t0
@@ -98,7 +103,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                           check=True).stdout)  # fmt: skip
         for r in parse_ptxas(out.stderr + out.stdout):
             r["sass_bytes"] = sizes.get(r["kernel"])
-            r.update(env=name, fast_math=args.fast_math, module=module.__name__, nvrtc_s=round(compile_s, 1))
+            r.update(env=name, solver=args.solver, fast_math=args.fast_math, module=module.__name__, nvrtc_s=round(compile_s, 1))
             rows.append(r)
             print(json.dumps(r), flush=True)
     if args.out:

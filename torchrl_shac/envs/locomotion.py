@@ -26,9 +26,14 @@ from torchrl_shac.envs._bridge import to_warp, warp_view
 from torchrl_shac.envs.articulation import ArticulatedSim, ArticulationSolver
 from torchrl_shac.envs.base import WarpEnv
 from torchrl_shac.envs.fused import FusedArticulatedSim
+from torchrl_shac.envs.table import TableArticulatedSim
 
 #: ``solver=`` choices: the fused one-kernel-per-step ABA solver, or Newton's Featherstone kernels
-SOLVER_CLASSES: dict[str, type[ArticulationSolver]] = {"fused": FusedArticulatedSim, "newton": ArticulatedSim}
+SOLVER_CLASSES: dict[str, type[ArticulationSolver]] = {
+    "fused": FusedArticulatedSim,
+    "newton": ArticulatedSim,
+    "table": TableArticulatedSim,
+}
 SOLVERS = tuple(SOLVER_CLASSES)
 
 __all__ = ["LocomotionEnv", "quat_mul", "quat_rotate", "quat_from_angle_axis"]

@@ -70,7 +70,7 @@ class PlanarLocomotionEnv(LocomotionEnv):
     """
 
     #: both solvers; the fused one eliminates the world-attached D6 root like any other joint
-    solvers = ("fused", "newton")
+    solvers = ("fused", "newton", "table")
     #: start pose: root (x, z, pitch) and joint angles, in generalized coordinates
     start_root: Sequence[float] = (0.0, 0.0, 0.0)
     #: root position of the asset's torso (world frame) at ``joint_q = 0``

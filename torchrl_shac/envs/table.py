@@ -1,0 +1,524 @@
+"""A table-driven, differentiable articulated-body solver: one Warp kernel for every robot.
+
+:class:`TableArticulatedSim` integrates the same model as
+:class:`~torchrl_shac.envs.fused.FusedArticulatedSim` (one thread per world, one launch per
+control step, the articulated-body algorithm in world-aligned coordinates about the root's
+centre of mass, dflex's penalty contact, semi-implicit Euler), but its kernel is **not generated
+per robot**: the robot is a set of tables (parent, joint axis and frames, mass, inertia, joint
+constants, contact points) in device arrays, and the kernel loops over the bodies. The fused
+solver unrolls every body, joint and contact point into straight-line code, 235 KB (Ant) to
+1.6 MB (Humanoid) of machine code per substep, far more than a GPU's instruction caches, and its
+Nsight Compute profile shows it waiting mostly on instruction fetch (docs/solvers.md,
+*Profile*). Here each pass is one loop whose body is the code of one joint, so the kernel's code
+is the same few kilobytes whatever the robot, and it compiles once for every robot.
+
+**One dof per body.** A joint with ``k`` dofs (the FREE root excepted) becomes a chain of ``k``
+single-dof *virtual bodies*: massless links for the first ``k - 1`` dofs, the real body last.
+Newton's D6 joints compose their rotations intrinsically (``compute_3d_rotational_dofs``:
+``q_2 q_1 q_0 = R(a_0, q_0) R(a_1, q_1) R(a_2, q_2)`` in the joint frame), which is exactly such a
+chain, and the prismatic axes of a planar root come first, as in ``jcalc``. Every virtual body
+then has one revolute or prismatic dof, and the code of one joint kind is the only joint code.
+The articulated-body algorithm of the chain solves the same linear system as the joint's
+``k x k`` block (it is exact for any tree), so the two solvers agree to float32 rounding
+(``tests/test_table_solver.py``).
+
+**Differentiation.** Warp's adjoint replays each iteration of a dynamic loop before its adjoint,
+but not the loop's forward before the code that follows it, and a value carried from one
+iteration to the next in a local variable would be lost. So nothing crosses an iteration or a
+loop in a local: every pass reads what earlier passes wrote to scratch arrays (``X``: body
+poses; ``SV``: the spatial vectors ``S, v, c, abar, U, acc`` and the accumulated bias force;
+``SM``: the accumulated articulated inertia; ``SF``: ``u``, ``D^-1``), sums over children and
+contact points are atomic adds (which Warp does not replay), and while recording every substep
+has its own scratch slot, written once. Gradients flow to the action, the incoming state and the
+per-world parameters, as in the fused solver.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import newton
+import torch
+import warp as wp
+
+from torchrl_shac._validation import is_int
+from torchrl_shac.envs._bridge import warp_view
+from torchrl_shac.envs.articulation import ArticulationSolver
+from torchrl_shac.envs.fused import (
+    _Model,
+    contact_inertia_blocks,
+    crf,
+    crm,
+    ground_contact,
+    joint_passive_force,
+    read_state,
+    solve6,
+    spatial_from_blocks,
+    spatial_inertia_at,
+)
+
+__all__ = ["RobotTables", "TableArticulatedSim"]
+
+# slots of the spatial-vector scratch ``SV[slot, world, body, k]``
+_S, _V, _C, _AB, _U, _ACC, _PA = 0, 1, 2, 3, 4, 5, 6
+_NSV = 7
+# slots of the float scratch ``SF[slot, world, body, k]``
+_UU, _DINV = 0, 1
+_NSF = 2
+# columns of the joint-constant table ``jparam[body, k]``
+_ARM, _DAMP, _STIFF, _REST, _LOWER, _UPPER, _LKE, _LKD = range(8)
+
+
+class RobotTables:
+    """One robot as the tables the kernel reads (host arrays; :meth:`to_device` copies them).
+
+    Bodies are the *virtual* bodies of the module docstring: index 0 is the FREE root (or the
+    first dof of a world-attached root), joints with several dofs become chains, and index
+    ``nb`` is the world (identity pose, at rest), the parent of a world-attached root.
+
+    Args:
+        builder: the robot (one world), with its joint constants set.
+        gear: per-actuated-dof torque scale.
+        act_offset: the first actuated dof.
+    """
+
+    def __init__(self, builder: newton.ModelBuilder, gear, act_offset: int) -> None:
+        m = _Model(builder, gear, act_offset)
+        self.floating = m.floating
+        self.nq, self.nd, self.na = m.nq, m.nd, len(m.gear)
+        ident = np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float64)
+        rows: list[dict] = []
+        last: dict[int, int] = {}  # real body -> its virtual body (the last of its joint's chain)
+        for b in range(m.nb):
+            kind, lin, ang = m.kind[b]
+            body = dict(mass=m.mass[b], com=m.com[b], inertia=m.inertia[b], real=b)
+            if kind == "free":
+                rows.append(dict(parent=-1, prismatic=0, q=0, d=0, X_p=ident, X_c_inv=ident,
+                                 axis=np.zeros(3), **body))  # fmt: skip
+                last[b] = 0
+                continue
+            k = lin + ang
+            qs, ds = m.q_start[b], m.qd_start[b]
+            axes = [m.axis[ds + i] for i in range(k)]
+            if ang == 2:  # Newton orthonormalizes a 2-axis joint's frame; the chain needs it to be so already
+                a0, a1 = axes[lin], axes[lin + 1]
+                if abs(np.dot(a0, a1)) > 1e-6 or abs(np.linalg.norm(a0) - 1) > 1e-6 or abs(np.linalg.norm(a1) - 1) > 1e-6:
+                    raise NotImplementedError(f"joint {b}: a 2-axis joint needs orthonormal axes for solver='table'")
+            parent = last[m.parent[b]] if m.parent[b] >= 0 else -1
+            for i in range(k):
+                is_last = i == k - 1
+                rows.append(dict(
+                    parent=parent, prismatic=int(i < lin), q=qs + i, d=ds + i,
+                    X_p=m.X_p[b] if i == 0 else ident, X_c_inv=m.X_c_inv[b] if is_last else ident,
+                    axis=np.asarray(axes[i], dtype=np.float64),
+                    **(body if is_last else dict(mass=0.0, com=np.zeros(3), inertia=np.zeros((3, 3)), real=-1)),
+                ))  # fmt: skip
+                parent = len(rows) - 1
+            last[b] = len(rows) - 1
+        nb = self.nb = len(rows)
+        world = nb
+        self.real_bodies = m.nb
+        self.parent = np.array([world if r["parent"] < 0 else r["parent"] for r in rows], dtype=np.int32)
+        self.prismatic = np.array([r["prismatic"] for r in rows], dtype=np.int32)
+        self.qidx = np.array([r["q"] for r in rows], dtype=np.int32)
+        self.didx = np.array([r["d"] for r in rows], dtype=np.int32)
+        self.real = np.array([r["real"] for r in rows], dtype=np.int32)
+        self.X_p = np.array([r["X_p"] for r in rows], dtype=np.float32)
+        self.X_c_inv = np.array([r["X_c_inv"] for r in rows], dtype=np.float32)
+        self.axis = np.array([r["axis"] for r in rows], dtype=np.float32)
+        self.mass = np.array([r["mass"] for r in rows], dtype=np.float32)
+        self.com = np.array([r["com"] for r in rows], dtype=np.float32)
+        self.inertia = np.array([r["inertia"] for r in rows], dtype=np.float32)
+        self.aidx = np.zeros(nb, dtype=np.int32)
+        self.gear = np.zeros(nb, dtype=np.float32)
+        self.jparam = np.zeros((nb, 8), dtype=np.float32)
+        for v, r in enumerate(rows):
+            if v == 0 and self.floating:
+                continue
+            d, c = r["d"], r["q"]
+            self.jparam[v] = [m.armature[d], m.damping[d], m.stiffness[d], m.rest_q[c], m.lower[d], m.upper[d],
+                              m.limit_ke[d], m.limit_kd[d]]  # fmt: skip
+            if m.act_offset <= d < m.act_offset + self.na:
+                self.aidx[v] = d - m.act_offset
+                self.gear[v] = m.gear[d - m.act_offset]
+        self.root_armature = np.diag(m.armature[:6]).astype(np.float32) if self.floating else np.zeros((6, 6), np.float32)
+        #: the body whose COM is the solve frame's origin: the real root body
+        self.origin_body = last[0]
+        self.gravity = m.gravity.astype(np.float32)
+        ct = m.contacts
+        self.cbody = np.array([last[int(b)] for b in ct.body], dtype=np.int32)
+        self.cpoint = np.asarray(ct.point, dtype=np.float32).reshape(-1, 3)
+        self.cradius = np.asarray(ct.radius, dtype=np.float32).reshape(-1)
+        self.nc = int(self.cbody.shape[0])
+        if self.nc == 0:  # keep the arrays non-empty
+            self.cbody = np.zeros(1, np.int32)
+            self.cpoint = np.zeros((1, 3), np.float32)
+            self.cradius = np.zeros(1, np.float32)
+
+    def to_device(self, device) -> dict[str, wp.array]:
+        """The tables as Warp arrays on ``device``, keyed by the kernel's argument names."""
+        def arr(x, dtype):
+            return wp.array(x, dtype=dtype, device=device)
+
+        return dict(
+            parent=arr(self.parent, wp.int32), prismatic=arr(self.prismatic, wp.int32),
+            qidx=arr(self.qidx, wp.int32), didx=arr(self.didx, wp.int32), aidx=arr(self.aidx, wp.int32),
+            gear=arr(self.gear, wp.float32), X_p=arr(self.X_p, wp.transform), X_c_inv=arr(self.X_c_inv, wp.transform),
+            axis=arr(self.axis, wp.vec3), mass=arr(self.mass, wp.float32), com=arr(self.com, wp.vec3),
+            inertia=arr(self.inertia, wp.mat33), jparam=wp.array(self.jparam, dtype=wp.float32, device=device),
+            cbody=arr(self.cbody, wp.int32), cpoint=arr(self.cpoint, wp.vec3), cradius=arr(self.cradius, wp.float32),
+            root_arm=arr(self.root_armature[None], wp.spatial_matrix), real=arr(self.real, wp.int32),
+        )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# the passes (wp.funcs over the scratch arrays; see the module docstring for why no local
+# crosses an iteration)
+
+
+@wp.func
+def _kinematics(
+    w: int, k: int, s: int, si: int, floating: int, nb: int, nq: int, nd: int,
+    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
+    didx: wp.array(dtype=wp.int32), X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform),
+    axis: wp.array(dtype=wp.vec3), com: wp.array(dtype=wp.vec3), origin_body: int,
+    q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
+    q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+):  # fmt: skip
+    """Poses, motion subspaces, twists and velocity-product accelerations of the bodies of world
+    ``w`` at substep ``s`` (scratch slot ``k``), root to leaves; returns the solve frame's origin."""
+    X[k, w, nb] = wp.transform_identity()  # the world
+    SV[k, w, nb, _V] = wp.spatial_vector()
+    SV[k, w, nb, _AB] = wp.spatial_vector()
+    SV[k, w, nb, _ACC] = wp.spatial_vector()
+    first = int(0)
+    if floating != 0:
+        first = 1
+        X[k, w, 0] = wp.transform(
+            wp.vec3(read_state(q_in, q_buf, s, si, w * nq + 0), read_state(q_in, q_buf, s, si, w * nq + 1),
+                    read_state(q_in, q_buf, s, si, w * nq + 2)),
+            wp.quat(read_state(q_in, q_buf, s, si, w * nq + 3), read_state(q_in, q_buf, s, si, w * nq + 4),
+                    read_state(q_in, q_buf, s, si, w * nq + 5), read_state(q_in, q_buf, s, si, w * nq + 6)),
+        )  # fmt: skip
+        SV[k, w, 0, _V] = wp.spatial_vector(
+            read_state(qd_in, qd_buf, s, si, w * nd + 0), read_state(qd_in, qd_buf, s, si, w * nd + 1),
+            read_state(qd_in, qd_buf, s, si, w * nd + 2), read_state(qd_in, qd_buf, s, si, w * nd + 3),
+            read_state(qd_in, qd_buf, s, si, w * nd + 4), read_state(qd_in, qd_buf, s, si, w * nd + 5),
+        )  # fmt: skip
+        SV[k, w, 0, _AB] = wp.spatial_vector()
+    for b in range(first, nb):
+        qv = read_state(q_in, q_buf, s, si, w * nq + qidx[b])
+        pf = float(prismatic[b])
+        ax = axis[b]
+        Xj = wp.transform_multiply(X[k, w, parent[b]], X_p[b])
+        Xq = wp.transform(ax * (qv * pf), wp.quat_from_axis_angle(ax, qv * (1.0 - pf)))
+        X[k, w, b] = wp.transform_multiply(wp.transform_multiply(Xj, Xq), X_c_inv[b])
+    o = wp.transform_point(X[k, w, origin_body], com[origin_body])
+    for b in range(first, nb):
+        p = parent[b]
+        qv = read_state(q_in, q_buf, s, si, w * nq + qidx[b])
+        qdv = read_state(qd_in, qd_buf, s, si, w * nd + didx[b])
+        pf = float(prismatic[b])
+        rf = 1.0 - pf
+        ax = axis[b]
+        Xj = wp.transform_multiply(X[k, w, p], X_p[b])
+        Rj = wp.transform_get_rotation(Xj)
+        a = wp.quat_rotate(Rj, ax)
+        ra = wp.transform_get_translation(Xj) + wp.quat_rotate(Rj, ax * (qv * pf)) - o
+        Sb = wp.spatial_vector(wp.cross(ra, a) * rf + a * pf, a * rf)
+        vj = Sb * qdv
+        vb = SV[k, w, p, _V] + vj
+        cb = crm(vb, vj)
+        SV[k, w, b, _S] = Sb
+        SV[k, w, b, _V] = vb
+        SV[k, w, b, _C] = cb
+        SV[k, w, b, _AB] = SV[k, w, p, _AB] + cb
+    return o
+
+
+@wp.kernel
+def table_step_kernel(
+    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
+    didx: wp.array(dtype=wp.int32), aidx: wp.array(dtype=wp.int32), gear: wp.array(dtype=wp.float32),
+    X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform), axis: wp.array(dtype=wp.vec3),
+    mass: wp.array(dtype=wp.float32), com: wp.array(dtype=wp.vec3), inertia: wp.array(dtype=wp.mat33),
+    jparam: wp.array2d(dtype=wp.float32), cbody: wp.array(dtype=wp.int32), cpoint: wp.array(dtype=wp.vec3),
+    cradius: wp.array(dtype=wp.float32), root_arm: wp.array(dtype=wp.spatial_matrix),
+    gravity: wp.vec3, floating: int, origin_body: int, nb: int, nc: int, nq: int, nd: int, na: int,
+    q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
+    q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
+    action: wp.array(dtype=wp.float32), action_strength: wp.array(dtype=wp.float32),
+    contact_ke: wp.array(dtype=wp.float32), contact_kd: wp.array(dtype=wp.float32),
+    contact_kf: wp.array(dtype=wp.float32), contact_mu: wp.array(dtype=wp.float32),
+    num_substeps: int, num_slots: int, dt: float, implicit: int, clear: int,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    SM: wp.array3d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32),
+    q_out: wp.array(dtype=wp.float32), qd_out: wp.array(dtype=wp.float32),
+):  # fmt: skip
+    """One control step of world ``wp.tid()``: ``num_substeps`` substeps of the module
+    docstring's passes. ``clear``: zero the accumulators first (reused scratch slots)."""
+    w = wp.tid()
+    ke = contact_ke[w]
+    kd = contact_kd[w]
+    kf = contact_kf[w]
+    mu = contact_mu[w]
+    strength = action_strength[w]
+    dt_imp = dt * float(implicit)
+    first = floating
+    nk = X.shape[0]
+    for s in range(num_substeps):
+        si = (s + num_slots - 1) % num_slots
+        so = s % num_slots
+        k = s % nk
+        if clear != 0:
+            for b in range(nb + 1):
+                SM[k, w, b] = wp.spatial_matrix()
+                SV[k, w, b, _PA] = wp.spatial_vector()
+        o = _kinematics(w, k, s, si, floating, nb, nq, nd, parent, prismatic, qidx, didx, X_p, X_c_inv, axis, com,
+                        origin_body, q_in, qd_in, q_buf, qd_buf, X, SV)  # fmt: skip
+        # rigid-body inertias and bias forces (gravity included)
+        for b in range(nb):
+            mb = mass[b]
+            if mb > 0.0:
+                Xb = X[k, w, b]
+                R = wp.quat_to_matrix(wp.transform_get_rotation(Xb))
+                cm = wp.transform_point(Xb, com[b]) - o
+                Ib = spatial_inertia_at(mb, cm, R @ inertia[b] @ wp.transpose(R))
+                fg = gravity * mb
+                vb = SV[k, w, b, _V]
+                wp.atomic_add(SM, k, w, b, Ib)
+                wp.atomic_add(SV, k, w, b, _PA, crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg)))
+        # ground contact at every contact point
+        for i in range(nc):
+            cb = cbody[i]
+            fc, cc, rc = ground_contact(X[k, w, cb], cpoint[i], cradius[i], o, SV[k, w, cb, _V], SV[k, w, cb, _AB],
+                                        ke, kd, kf, mu, dt_imp)  # fmt: skip
+            wp.atomic_sub(SV, k, w, cb, _PA, fc)
+            if implicit != 0:
+                Bc, Dc = contact_inertia_blocks(cc, rc)
+                wp.atomic_add(SM, k, w, cb, spatial_from_blocks(cc, Bc, Dc))
+        # articulated-body inertias, leaves to root (children's parts added to the parent atomically)
+        for j in range(nb - first):
+            b = nb - 1 - j
+            d = didx[b]
+            qv = read_state(q_in, q_buf, s, si, w * nq + qidx[b])
+            qdv = read_state(qd_in, qd_buf, s, si, w * nd + d)
+            tau = joint_passive_force(
+                qv, qdv, jparam[b, _LOWER], jparam[b, _UPPER], jparam[b, _LKE], jparam[b, _LKD], jparam[b, _DAMP],
+                jparam[b, _STIFF], jparam[b, _REST],
+            ) + action[w * na + aidx[b]] * (gear[b] * strength)  # fmt: skip
+            IA = SM[k, w, b]
+            pA = SV[k, w, b, _PA]
+            Sb = SV[k, w, b, _S]
+            Ub = IA @ Sb
+            ub = tau - wp.dot(Sb, pA)
+            Dinv = 1.0 / (wp.dot(Sb, Ub) + jparam[b, _ARM] + dt_imp * jparam[b, _DAMP])
+            Vb = Ub * Dinv
+            Ia = IA - wp.outer(Ub, Vb)
+            SV[k, w, b, _U] = Ub
+            SF[k, w, b, _UU] = ub
+            SF[k, w, b, _DINV] = Dinv
+            p = parent[b]
+            wp.atomic_add(SM, k, w, p, Ia)
+            wp.atomic_add(SV, k, w, p, _PA, pA + Ia @ SV[k, w, b, _C] + Vb * ub)
+        # accelerations, root to leaves, and semi-implicit Euler of the joints
+        if floating != 0:
+            SV[k, w, 0, _ACC] = solve6(SM[k, w, 0] + root_arm[0], -SV[k, w, 0, _PA])
+        for b in range(first, nb):
+            ap = SV[k, w, parent[b], _ACC] + SV[k, w, b, _C]
+            qdd = SF[k, w, b, _DINV] * (SF[k, w, b, _UU] - wp.dot(SV[k, w, b, _U], ap))
+            SV[k, w, b, _ACC] = ap + SV[k, w, b, _S] * qdd
+            iq = w * nq + qidx[b]
+            idd = w * nd + didx[b]
+            qdn = read_state(qd_in, qd_buf, s, si, idd) + qdd * dt
+            qn = read_state(q_in, q_buf, s, si, iq) + qdn * dt
+            if s < num_substeps - 1:
+                q_buf[so, iq] = qn
+                qd_buf[so, idd] = qdn
+            else:
+                q_out[iq] = qn
+                qd_out[idd] = qdn
+        if floating != 0:
+            # the FREE root at its COM (Newton's FREE joint)
+            acc0 = SV[k, w, 0, _ACC]
+            iq = w * nq
+            idd = w * nd
+            w0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 3), read_state(qd_in, qd_buf, s, si, idd + 4),
+                         read_state(qd_in, qd_buf, s, si, idd + 5))  # fmt: skip
+            vc0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 0), read_state(qd_in, qd_buf, s, si, idd + 1),
+                          read_state(qd_in, qd_buf, s, si, idd + 2))  # fmt: skip
+            r0 = wp.quat(read_state(q_in, q_buf, s, si, iq + 3), read_state(q_in, q_buf, s, si, iq + 4),
+                         read_state(q_in, q_buf, s, si, iq + 5), read_state(q_in, q_buf, s, si, iq + 6))  # fmt: skip
+            w_new = w0 + wp.spatial_bottom(acc0) * dt
+            vc_new = vc0 + (wp.spatial_top(acc0) + wp.cross(w0, vc0)) * dt
+            r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))
+            x_new = o + vc_new * dt - wp.quat_rotate(r_new, com[0])
+            if s < num_substeps - 1:
+                for i in range(3):
+                    q_buf[so, iq + i] = x_new[i]
+                    qd_buf[so, idd + i] = vc_new[i]
+                    qd_buf[so, idd + 3 + i] = w_new[i]
+                for i in range(4):
+                    q_buf[so, iq + 3 + i] = r_new[i]
+            else:
+                for i in range(3):
+                    q_out[iq + i] = x_new[i]
+                    qd_out[idd + i] = vc_new[i]
+                    qd_out[idd + 3 + i] = w_new[i]
+                for i in range(4):
+                    q_out[iq + 3 + i] = r_new[i]
+
+
+@wp.kernel(enable_backward=False)
+def table_contact_wrench_kernel(
+    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
+    didx: wp.array(dtype=wp.int32), X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform),
+    axis: wp.array(dtype=wp.vec3), com: wp.array(dtype=wp.vec3), real: wp.array(dtype=wp.int32),
+    cbody: wp.array(dtype=wp.int32), cpoint: wp.array(dtype=wp.vec3), cradius: wp.array(dtype=wp.float32),
+    floating: int, origin_body: int, nb: int, nc: int, nq: int, nd: int, real_bodies: int,
+    joint_q: wp.array(dtype=wp.float32), joint_qd: wp.array(dtype=wp.float32), q_buf: wp.array2d(dtype=wp.float32),
+    contact_ke: wp.array(dtype=wp.float32), contact_kd: wp.array(dtype=wp.float32),
+    contact_kf: wp.array(dtype=wp.float32), contact_mu: wp.array(dtype=wp.float32),
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    wrench: wp.array(dtype=wp.spatial_vector),
+):  # fmt: skip
+    """Ground-contact wrenches (force, torque about the body's COM) of a state, per real body."""
+    w = wp.tid()
+    o = _kinematics(w, 0, 0, 0, floating, nb, nq, nd, parent, prismatic, qidx, didx, X_p, X_c_inv, axis, com,
+                    origin_body, joint_q, joint_qd, q_buf, q_buf, X, SV)  # fmt: skip
+    for i in range(nc):
+        cb = cbody[i]
+        Xb = X[0, w, cb]
+        fc, cc, rc = ground_contact(Xb, cpoint[i], cradius[i], o, SV[0, w, cb, _V], SV[0, w, cb, _AB],
+                                    contact_ke[w], contact_kd[w], contact_kf[w], contact_mu[w], 0.0)  # fmt: skip
+        cm = wp.transform_point(Xb, com[cb]) - o
+        f = wp.spatial_top(fc)
+        wp.atomic_add(wrench, w * real_bodies + real[cb], wp.spatial_vector(f, wp.spatial_bottom(fc) - wp.cross(cm, f)))
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _typed(data: torch.Tensor, grad: torch.Tensor | None, dtype, shape: tuple[int, ...]) -> wp.array:
+    """A Warp array of ``dtype`` and ``shape`` over the float32 tensor ``data`` (and ``grad``)."""
+    base = warp_view(data, grad)
+    g = None
+    if base.grad is not None:
+        g = wp.array(ptr=base.grad.ptr, dtype=dtype, shape=shape, device=base.device, copy=False)
+        g._keep = base.grad
+    a = wp.array(ptr=base.ptr, dtype=dtype, shape=shape, device=base.device, copy=False, grad=g,
+                 requires_grad=g is not None)  # fmt: skip
+    a._keep = base
+    return a
+
+
+class TableArticulatedSim(ArticulationSolver):
+    """``num_envs`` copies of one robot, one table-driven Warp kernel per control step.
+
+    The drop-in alternative to :class:`~torchrl_shac.envs.fused.FusedArticulatedSim` (the same
+    :class:`~torchrl_shac.envs.articulation.ArticulationSolver` arguments and contract, the same
+    model); see the module docstring for how it differs.
+
+    Keyword Args:
+        block_dim: CUDA threads per block of the control-step kernel (``None``: Warp's 256;
+            ignored on the CPU).
+        **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
+    """
+
+    options: tuple[str, ...] = ("block_dim",)
+
+    def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
+        if block_dim is not None and (not is_int(block_dim) or not 1 <= block_dim <= 1024):
+            raise ValueError(f"block_dim must be None or an int in [1, 1024], got {block_dim!r}.")
+        super().__init__(template, **kwargs)
+        self.block_dim = block_dim
+        self.tables = RobotTables(template, kwargs["gear"], self.act_offset)
+        self._tab = self.tables.to_device(self.device)
+        t = self.tables
+        self._consts = dict(floating=int(t.floating), origin_body=t.origin_body, nb=t.nb, nc=t.nc, nq=t.nq,
+                            nd=t.nd)  # fmt: skip
+        self._scratch: dict[tuple[str, bool], object] = {}
+
+    # scratch ----------------------------------------------------------------------------------
+
+    def _scratch_arrays(self, slots: int, record: bool) -> tuple[wp.array, ...]:
+        """``X, SV, SM, SF`` with ``slots`` substep slots, zeroed (with zeroed gradients while
+        recording)."""
+        n, b1 = self.num_envs, self.tables.nb + 1
+        shapes = [(wp.transform, (slots, n, b1), 7), (wp.spatial_vector, (slots, n, b1, _NSV), 6),
+                  (wp.spatial_matrix, (slots, n, b1), 36), (wp.float32, (slots, n, b1, _NSF), 1)]  # fmt: skip
+        sizes = [int(np.prod(s)) * c for _, s, c in shapes]
+        dev = wp.device_to_torch(self.device)
+        data = torch.zeros(sum(sizes), dtype=torch.float32, device=dev)
+        grad = torch.zeros(sum(sizes), dtype=torch.float32, device=dev) if record else None
+        out, off = [], 0
+        for (dtype, shape, _), size in zip(shapes, sizes, strict=True):
+            out.append(_typed(data[off:off + size], None if grad is None else grad[off:off + size], dtype, shape))
+            off += size
+        return tuple(out)
+
+    def _buffers(self, record: bool) -> tuple[wp.array, ...]:
+        n = self.num_envs
+        if record:
+            slots = max(self.substeps - 1, 1)
+            nq, nd = slots * n * self.coords_per_world, slots * n * self.dofs_per_world
+            dev = wp.device_to_torch(self.device)
+            data = torch.empty(nq + nd, dtype=torch.float32, device=dev)
+            grad = torch.zeros(nq + nd, dtype=torch.float32, device=dev)
+            return (warp_view(data[:nq].view(slots, -1), grad[:nq].view(slots, -1)),
+                    warp_view(data[nq:].view(slots, -1), grad[nq:].view(slots, -1)),
+                    *self._scratch_arrays(self.substeps, True))  # fmt: skip
+        if "q" not in self._scratch:
+            self._scratch["q"] = wp.zeros((2, n * self.coords_per_world), dtype=wp.float32, device=self.device)
+            self._scratch["qd"] = wp.zeros((2, n * self.dofs_per_world), dtype=wp.float32, device=self.device)
+            self._scratch["s"] = self._scratch_arrays(1, False)
+        return self._scratch["q"], self._scratch["qd"], *self._scratch["s"]
+
+    # the contract -----------------------------------------------------------------------------
+
+    def simulate(
+        self,
+        action: wp.array,
+        joint_q: wp.array,
+        joint_qd: wp.array,
+        params: dict[str, wp.array],
+        joint_q_out: wp.array,
+        joint_qd_out: wp.array,
+        *,
+        record: bool,
+    ) -> None:
+        """One control step (see :meth:`ArticulationSolver.simulate`), one kernel launch."""
+        qb, qdb, X, SV, SM, SF = self._buffers(record)
+        t, c = self._tab, self._consts
+        wp.launch(
+            table_step_kernel,
+            dim=self.num_envs,
+            inputs=[t["parent"], t["prismatic"], t["qidx"], t["didx"], t["aidx"], t["gear"], t["X_p"], t["X_c_inv"],
+                    t["axis"], t["mass"], t["com"], t["inertia"], t["jparam"], t["cbody"], t["cpoint"], t["cradius"],
+                    t["root_arm"], wp.vec3(*self.tables.gravity), c["floating"], c["origin_body"], c["nb"], c["nc"],
+                    c["nq"], c["nd"], self.act_dim, joint_q, joint_qd, qb, qdb, action, params["action_strength"],
+                    params["contact_ke"], params["contact_kd"], params["contact_kf"], params["contact_mu"],
+                    self.substeps, qb.shape[0], self.dt, int(self.implicit_contact), int(not record), X, SV, SM, SF],
+            outputs=[joint_q_out, joint_qd_out],
+            device=self.device,
+            block_dim=self.block_dim or 256,
+        )  # fmt: skip
+
+    def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
+        """Ground-contact wrenches ``[num_envs * bodies]`` (force, torque about the body COM; world
+        frame) of a state: the forces of the next substep. Forward only (diagnostics)."""
+        t, c = self._tab, self._consts
+        X, SV, _, _ = self._scratch_arrays(1, False)
+        f = wp.zeros(self.num_envs * self.bodies_per_world, dtype=wp.spatial_vector, device=self.device)
+        dummy = wp.zeros((1, 1), dtype=wp.float32, device=self.device)
+        wp.launch(
+            table_contact_wrench_kernel,
+            dim=self.num_envs,
+            inputs=[t["parent"], t["prismatic"], t["qidx"], t["didx"], t["X_p"], t["X_c_inv"], t["axis"], t["com"],
+                    t["real"], t["cbody"], t["cpoint"], t["cradius"], c["floating"], c["origin_body"], c["nb"],
+                    c["nc"], c["nq"], c["nd"], self.bodies_per_world, joint_q, joint_qd, dummy, params["contact_ke"],
+                    params["contact_kd"], params["contact_kf"], params["contact_mu"], X, SV],
+            outputs=[f],
+            device=self.device,
+        )  # fmt: skip
+        return f
