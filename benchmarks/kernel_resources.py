@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--arch", type=int, default=90)
     p.add_argument("--fast-math", action="store_true", help="the --use_fast_math build (solver_options)")
     p.add_argument("--solver", choices=["fused", "table"], default="fused",
-                   help="fused: the env's generated module; table: the one table-driven module (the same for every env)")
+                   help="fused: the env's generated module; table: the table-driven module (one for every env)")
     p.add_argument("--ptxas", default="ptxas")
     p.add_argument("--ptx-version", default="9.0", help="PTX ISA version the installed ptxas accepts")
     p.add_argument("--out", default=None)
@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                           check=True).stdout)  # fmt: skip
         for r in parse_ptxas(out.stderr + out.stdout):
             r["sass_bytes"] = sizes.get(r["kernel"])
-            r.update(env=name, solver=args.solver, fast_math=args.fast_math, module=module.__name__, nvrtc_s=round(compile_s, 1))
+            r.update(env=name, solver=args.solver, fast_math=args.fast_math, module=module.__name__,
+                     nvrtc_s=round(compile_s, 1))
             rows.append(r)
             print(json.dumps(r), flush=True)
     if args.out:

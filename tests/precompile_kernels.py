@@ -16,7 +16,8 @@ Jobs: ``cartpole``, ``ant``, ``humanoid``, ``hopper``, ``cheetah`` (each env's d
 fused solver for the robots); ``newton`` (Newton's Featherstone path and its forward kinematics, as
 ``solver="newton"`` and the Newton reference in ``test_fused_solver.py`` use them); ``fused_solver``
 (the solver pairs of ``test_fused_solver.py::test_same_equations_as_newton_per_substep``, built by
-that file's own ``_pair``); ``docs_pendulum`` (the custom env of ``docs/tutorials``, which the
+that file's own ``_pair``); ``table`` (the table-driven solver's module, the same for every
+robot); ``docs_pendulum`` (the custom env of ``docs/tutorials``, which the
 Sphinx doctest build compiles).
 """
 
@@ -29,7 +30,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROBOTS = ("ant", "humanoid", "hopper", "cheetah")
-JOBS = ("cartpole", *ROBOTS, "newton", "fused_solver", "docs_pendulum")
+JOBS = ("cartpole", *ROBOTS, "newton", "fused_solver", "table", "docs_pendulum")
 
 
 def _step(env):
@@ -71,6 +72,8 @@ def run(job: str) -> None:
             t._run(newton_sim, actions, q, qd, params)
             if fused_sim.source != env.sim.source:  # else the env's own kernel: the robot's job compiles it
                 t._run(fused_sim, actions, q, qd, params)
+    elif job == "table":  # the table-driven solver's one module (every robot shares it)
+        _step(make_test_env("ant", num_envs=1, solver="table"))
     elif job == "docs_pendulum":
         sys.path.insert(0, str(HERE.parent / "docs" / "tutorials"))
         import damped_pendulum  # noqa: F401  (registers "damped_pendulum")

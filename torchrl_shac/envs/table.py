@@ -35,8 +35,8 @@ per-world parameters, as in the fused solver.
 
 from __future__ import annotations
 
-import numpy as np
 import newton
+import numpy as np
 import torch
 import warp as wp
 
@@ -101,7 +101,8 @@ class RobotTables:
             axes = [m.axis[ds + i] for i in range(k)]
             if ang == 2:  # Newton orthonormalizes a 2-axis joint's frame; the chain needs it to be so already
                 a0, a1 = axes[lin], axes[lin + 1]
-                if abs(np.dot(a0, a1)) > 1e-6 or abs(np.linalg.norm(a0) - 1) > 1e-6 or abs(np.linalg.norm(a1) - 1) > 1e-6:
+                gram = np.array([[a0 @ a0, a0 @ a1], [a1 @ a0, a1 @ a1]])
+                if np.abs(gram - np.eye(2)).max() > 1e-6:
                     raise NotImplementedError(f"joint {b}: a 2-axis joint needs orthonormal axes for solver='table'")
             parent = last[m.parent[b]] if m.parent[b] >= 0 else -1
             for i in range(k):
@@ -140,7 +141,7 @@ class RobotTables:
             if m.act_offset <= d < m.act_offset + self.na:
                 self.aidx[v] = d - m.act_offset
                 self.gear[v] = m.gear[d - m.act_offset]
-        self.root_armature = np.diag(m.armature[:6]).astype(np.float32) if self.floating else np.zeros((6, 6), np.float32)
+        self.root_armature = np.diag(m.armature[:6] if self.floating else np.zeros(6)).astype(np.float32)
         #: the body whose COM is the solve frame's origin: the real root body
         self.origin_body = last[0]
         self.gravity = m.gravity.astype(np.float32)
@@ -191,9 +192,8 @@ def _kinematics(
     SV[k, w, nb, _V] = wp.spatial_vector()
     SV[k, w, nb, _AB] = wp.spatial_vector()
     SV[k, w, nb, _ACC] = wp.spatial_vector()
-    first = int(0)
+    first = floating  # a FREE root is body 0, set here; a world-attached root's dofs are bodies like the rest
     if floating != 0:
-        first = 1
         X[k, w, 0] = wp.transform(
             wp.vec3(read_state(q_in, q_buf, s, si, w * nq + 0), read_state(q_in, q_buf, s, si, w * nq + 1),
                     read_state(q_in, q_buf, s, si, w * nq + 2)),

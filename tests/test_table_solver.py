@@ -1,0 +1,130 @@
+"""The table-driven solver (``solver="table"``) against the fused one (CPU).
+
+Both integrate the same model: the table solver's chains of single-dof virtual bodies solve the
+same linear system as the fused kernel's multi-dof joint blocks, so states and gradients agree to
+float32 rounding (the fused solver is itself checked against Newton and finite differences).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+from fd_helpers import make_test_env, rollout_return
+from test_fused_solver import _run
+
+from torchrl_shac.envs import make_env
+from torchrl_shac.envs.fused import FusedArticulatedSim
+from torchrl_shac.envs.table import RobotTables, TableArticulatedSim
+
+ROBOTS = ["ant", "humanoid", "hopper", "cheetah"]
+
+
+def _sims(env, substeps: int, implicit: bool = True):
+    kw = dict(num_envs=env.num_envs, device="cpu", substeps=substeps, frame_dt=env.sim.dt * substeps, gear=env.gear,
+              act_offset=env.sim.act_offset, implicit_contact=implicit)  # fmt: skip
+    return FusedArticulatedSim(env.sim.template, **kw), TableArticulatedSim(env.sim.template, **kw)
+
+
+@pytest.mark.parametrize("name, implicit", [("ant", True), ("ant", False), ("humanoid", True), ("hopper", True),
+                                            ("cheetah", True)])  # fmt: skip
+def test_same_states_as_fused(name, implicit):
+    env = make_test_env(name, num_envs=4)
+    td = env.reset()  # stochastic init: feet on or near the ground, random joint angles and rates
+    q, qd = td["state", "joint_q"], td["state", "joint_qd"]
+    params = {k: td["params", k] for k in env.param_keys}
+    for substeps, steps in ((1, 40), (env.sim.substeps, 10)):
+        actions = torch.rand(steps, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+        fused, table = _sims(env, substeps, implicit)
+        qa, qda = _run(fused, actions, q, qd, params)
+        qb, qdb = _run(table, actions, q, qd, params)
+        assert (qa - q).abs().max() > 1e-2  # it moved
+        assert torch.allclose(qa, qb, atol=1e-5, rtol=0), float((qa - qb).abs().max())
+        assert torch.allclose(qda, qdb, atol=2e-5 * float(qda.abs().max()), rtol=0), float((qda - qdb).abs().max())
+
+
+@pytest.mark.parametrize("name, steps, rtol", [("ant", 4, 1e-4), ("humanoid", 2, 1e-2), ("cheetah", 4, 1e-4)])
+def test_same_gradients_as_fused(name, steps, rtol):
+    """Gradients of a short rollout's return w.r.t. the actions, the initial state and every
+    physics parameter (in contact). The Humanoid's are the least well conditioned (armatures of
+    0.006 beside the torso's mass): its float32 rounding differences grow most over the window."""
+    grads = []
+    for solver in ("fused", "table"):
+        env = make_test_env(name, num_envs=2, solver=solver)
+        td = env.reset()
+        with torch.no_grad():  # settle onto the ground
+            for _ in range(8):
+                td["action"] = torch.zeros(2, env.action_dim)
+                td = env.step_and_maybe_reset(td)[1]
+        q0 = td["state", "joint_q"].clone().requires_grad_(True)
+        params = {k: td["params", k].clone().requires_grad_(True) for k in env.param_keys}
+        actions = (torch.rand(steps, 2, env.action_dim, generator=torch.Generator().manual_seed(2)) * 2 - 1)
+        actions.requires_grad_(True)
+        rollout_return(env, td, actions, state={"joint_q": q0}, params=params).backward()
+        grads.append([actions.grad, q0.grad, *(params[k].grad for k in env.param_keys)])
+    for ga, gb in zip(*grads, strict=True):
+        assert torch.isfinite(gb).all()
+        assert torch.allclose(ga, gb, atol=rtol * float(ga.abs().max()) + 1e-6, rtol=0), (ga, gb)
+    assert grads[1][0].abs().sum() > 0 and grads[1][1].abs().sum() > 0
+
+
+def test_recording_does_not_change_the_step():
+    """While recording every substep has its own scratch slot; otherwise one slot is reused
+    (cleared each substep). Both give the same states."""
+    env = make_test_env("humanoid", num_envs=2, solver="table")
+    td = env.reset()
+    td["action"] = torch.rand(2, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    with torch.no_grad():
+        a = env.step(td.clone())
+    b = env.step(td.clone().apply(lambda x: x.requires_grad_(True) if x.is_floating_point() else x))
+    for key in ("joint_q", "joint_qd"):
+        assert torch.equal(a["next", "state", key], b["next", "state", key].detach())
+
+
+def test_contact_wrenches_match_fused():
+    fused = make_test_env("humanoid", num_envs=3, solver="fused")
+    table = make_test_env("humanoid", num_envs=3, solver="table")
+    td = fused.reset()
+    state, params = td["state"].clone(), td["params"]
+    state["joint_q"][:, 2] -= 0.3  # feet into the ground
+    fa, fb = fused.contact_forces(state, params), table.contact_forces(state, params)
+    assert fa.shape == fb.shape == (3, 13, 6)
+    assert fa[..., 2].sum() > 0  # the ground pushes up
+    assert torch.allclose(fa, fb, atol=1e-4 * float(fa.abs().max()))
+
+
+def test_tables_of_the_humanoid():
+    """A multi-dof joint becomes a chain of massless single-dof bodies ending in the real body."""
+    env = make_test_env("humanoid", num_envs=1)
+    b = env.sim.template
+    t = RobotTables(b, env.gear, env.sim.act_offset)
+    assert t.floating and t.nb == 1 + b.joint_dof_count - 6 == 22
+    assert sorted(t.didx[1:].tolist()) == list(range(6, b.joint_dof_count))  # every joint dof once
+    assert all(t.parent[v] < v for v in range(1, t.nb))  # parents first
+    assert t.parent[0] == t.nb  # the world
+    real = t.real[t.real >= 0]
+    assert sorted(real.tolist()) == list(range(b.body_count))
+    assert np.isclose(t.mass.sum(), sum(b.body_mass))
+    assert (t.mass[t.real < 0] == 0).all()
+    assert t.nc == env.sim.contacts.count
+    assert (t.gear[t.didx >= env.sim.act_offset][1:] != 0).all()
+    hopper = RobotTables(make_test_env("hopper", num_envs=1).sim.template, (1.0,) * 3, 3)
+    assert not hopper.floating and hopper.prismatic[:3].tolist() == [1, 1, 0]  # slide x, slide z, pitch
+    assert hopper.parent[0] == hopper.nb  # the world-attached root
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(ValueError, match="block_dim must be None or an int"):
+        make_env("ant", num_envs=1, solver="table", solver_options={"block_dim": 0})
+    with pytest.raises(ValueError, match="not options of solver='table'"):
+        make_env("ant", num_envs=1, solver="table", solver_options={"fast_math": True})
+    env = make_test_env("humanoid", num_envs=1)
+    template = copy.deepcopy(env.sim.template)
+    two_axis = next(j for j in range(template.joint_count) if tuple(template.joint_dof_dim[j]) == (0, 2))
+    d = template.joint_qd_start[two_axis]
+    template.joint_axis[d + 1] = (0.6, 0.8, 0.0)  # no longer orthogonal to the first axis
+    template.joint_axis[d] = (1.0, 0.0, 0.0)
+    with pytest.raises(NotImplementedError, match="orthonormal axes"):
+        RobotTables(template, env.gear, env.sim.act_offset)
