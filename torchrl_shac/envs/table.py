@@ -236,6 +236,21 @@ def _kinematics(
     return o
 
 
+@wp.func_replay(_kinematics)
+def _kinematics_replay(
+    w: int, k: int, s: int, si: int, floating: int, nb: int, nq: int, nd: int,
+    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
+    didx: wp.array(dtype=wp.int32), X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform),
+    axis: wp.array(dtype=wp.vec3), com: wp.array(dtype=wp.vec3), origin_body: int,
+    q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
+    q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+):  # fmt: skip
+    """What the backward pass replays of :func:`_kinematics`: its result only, from the poses the
+    forward pass wrote (the passes themselves run once more, iteration by iteration, in its adjoint)."""
+    return wp.transform_point(X[k, w, origin_body], com[origin_body])
+
+
 @wp.kernel
 def table_step_kernel(
     parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
