@@ -58,10 +58,11 @@ from torchrl_shac.envs.fused import (
 
 __all__ = ["RobotTables", "TableArticulatedSim"]
 
-# slots of the spatial-vector scratch ``SV[slot, world, body, k]``
+# slots of the spatial-vector scratch ``SV[slot, body, k, world]`` (worlds last: a warp's threads
+# read and write neighbouring addresses)
 _S, _V, _C, _AB, _U, _ACC, _PA = 0, 1, 2, 3, 4, 5, 6
 _NSV = 7
-# slots of the float scratch ``SF[slot, world, body, k]``
+# slots of the float scratch ``SF[slot, body, k, world]``
 _UU, _DINV = 0, 1
 _NSF = 2
 # columns of the joint-constant table ``jparam[body, k]``
@@ -188,32 +189,32 @@ def _kinematics(
 ):  # fmt: skip
     """Poses, motion subspaces, twists and velocity-product accelerations of the bodies of world
     ``w`` at substep ``s`` (scratch slot ``k``), root to leaves; returns the solve frame's origin."""
-    X[k, w, nb] = wp.transform_identity()  # the world
-    SV[k, w, nb, _V] = wp.spatial_vector()
-    SV[k, w, nb, _AB] = wp.spatial_vector()
-    SV[k, w, nb, _ACC] = wp.spatial_vector()
+    X[k, nb, w] = wp.transform_identity()  # the world
+    SV[k, nb, _V, w] = wp.spatial_vector()
+    SV[k, nb, _AB, w] = wp.spatial_vector()
+    SV[k, nb, _ACC, w] = wp.spatial_vector()
     first = floating  # a FREE root is body 0, set here; a world-attached root's dofs are bodies like the rest
     if floating != 0:
-        X[k, w, 0] = wp.transform(
+        X[k, 0, w] = wp.transform(
             wp.vec3(read_state(q_in, q_buf, s, si, w * nq + 0), read_state(q_in, q_buf, s, si, w * nq + 1),
                     read_state(q_in, q_buf, s, si, w * nq + 2)),
             wp.quat(read_state(q_in, q_buf, s, si, w * nq + 3), read_state(q_in, q_buf, s, si, w * nq + 4),
                     read_state(q_in, q_buf, s, si, w * nq + 5), read_state(q_in, q_buf, s, si, w * nq + 6)),
         )  # fmt: skip
-        SV[k, w, 0, _V] = wp.spatial_vector(
+        SV[k, 0, _V, w] = wp.spatial_vector(
             read_state(qd_in, qd_buf, s, si, w * nd + 0), read_state(qd_in, qd_buf, s, si, w * nd + 1),
             read_state(qd_in, qd_buf, s, si, w * nd + 2), read_state(qd_in, qd_buf, s, si, w * nd + 3),
             read_state(qd_in, qd_buf, s, si, w * nd + 4), read_state(qd_in, qd_buf, s, si, w * nd + 5),
         )  # fmt: skip
-        SV[k, w, 0, _AB] = wp.spatial_vector()
+        SV[k, 0, _AB, w] = wp.spatial_vector()
     for b in range(first, nb):
         qv = read_state(q_in, q_buf, s, si, w * nq + qidx[b])
         pf = float(prismatic[b])
         ax = axis[b]
-        Xj = wp.transform_multiply(X[k, w, parent[b]], X_p[b])
+        Xj = wp.transform_multiply(X[k, parent[b], w], X_p[b])
         Xq = wp.transform(ax * (qv * pf), wp.quat_from_axis_angle(ax, qv * (1.0 - pf)))
-        X[k, w, b] = wp.transform_multiply(wp.transform_multiply(Xj, Xq), X_c_inv[b])
-    o = wp.transform_point(X[k, w, origin_body], com[origin_body])
+        X[k, b, w] = wp.transform_multiply(wp.transform_multiply(Xj, Xq), X_c_inv[b])
+    o = wp.transform_point(X[k, origin_body, w], com[origin_body])
     for b in range(first, nb):
         p = parent[b]
         qv = read_state(q_in, q_buf, s, si, w * nq + qidx[b])
@@ -221,18 +222,18 @@ def _kinematics(
         pf = float(prismatic[b])
         rf = 1.0 - pf
         ax = axis[b]
-        Xj = wp.transform_multiply(X[k, w, p], X_p[b])
+        Xj = wp.transform_multiply(X[k, p, w], X_p[b])
         Rj = wp.transform_get_rotation(Xj)
         a = wp.quat_rotate(Rj, ax)
         ra = wp.transform_get_translation(Xj) + wp.quat_rotate(Rj, ax * (qv * pf)) - o
         Sb = wp.spatial_vector(wp.cross(ra, a) * rf + a * pf, a * rf)
         vj = Sb * qdv
-        vb = SV[k, w, p, _V] + vj
+        vb = SV[k, p, _V, w] + vj
         cb = crm(vb, vj)
-        SV[k, w, b, _S] = Sb
-        SV[k, w, b, _V] = vb
-        SV[k, w, b, _C] = cb
-        SV[k, w, b, _AB] = SV[k, w, p, _AB] + cb
+        SV[k, b, _S, w] = Sb
+        SV[k, b, _V, w] = vb
+        SV[k, b, _C, w] = cb
+        SV[k, b, _AB, w] = SV[k, p, _AB, w] + cb
     return o
 
 
@@ -248,7 +249,7 @@ def _kinematics_replay(
 ):  # fmt: skip
     """What the backward pass replays of :func:`_kinematics`: its result only, from the poses the
     forward pass wrote (the passes themselves run once more, iteration by iteration, in its adjoint)."""
-    return wp.transform_point(X[k, w, origin_body], com[origin_body])
+    return wp.transform_point(X[k, origin_body, w], com[origin_body])
 
 
 @wp.kernel
@@ -287,31 +288,31 @@ def table_step_kernel(
         k = s % nk
         if clear != 0:
             for b in range(nb + 1):
-                SM[k, w, b] = wp.spatial_matrix()
-                SV[k, w, b, _PA] = wp.spatial_vector()
+                SM[k, b, w] = wp.spatial_matrix()
+                SV[k, b, _PA, w] = wp.spatial_vector()
         o = _kinematics(w, k, s, si, floating, nb, nq, nd, parent, prismatic, qidx, didx, X_p, X_c_inv, axis, com,
                         origin_body, q_in, qd_in, q_buf, qd_buf, X, SV)  # fmt: skip
         # rigid-body inertias and bias forces (gravity included)
         for b in range(nb):
             mb = mass[b]
             if mb > 0.0:
-                Xb = X[k, w, b]
+                Xb = X[k, b, w]
                 R = wp.quat_to_matrix(wp.transform_get_rotation(Xb))
                 cm = wp.transform_point(Xb, com[b]) - o
                 Ib = spatial_inertia_at(mb, cm, R @ inertia[b] @ wp.transpose(R))
                 fg = gravity * mb
-                vb = SV[k, w, b, _V]
-                wp.atomic_add(SM, k, w, b, Ib)
-                wp.atomic_add(SV, k, w, b, _PA, crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg)))
+                vb = SV[k, b, _V, w]
+                wp.atomic_add(SM, k, b, w, Ib)
+                wp.atomic_add(SV, k, b, _PA, w, crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg)))
         # ground contact at every contact point
         for i in range(nc):
             cb = cbody[i]
-            fc, cc, rc = ground_contact(X[k, w, cb], cpoint[i], cradius[i], o, SV[k, w, cb, _V], SV[k, w, cb, _AB],
+            fc, cc, rc = ground_contact(X[k, cb, w], cpoint[i], cradius[i], o, SV[k, cb, _V, w], SV[k, cb, _AB, w],
                                         ke, kd, kf, mu, dt_imp)  # fmt: skip
-            wp.atomic_sub(SV, k, w, cb, _PA, fc)
+            wp.atomic_sub(SV, k, cb, _PA, w, fc)
             if implicit != 0:
                 Bc, Dc = contact_inertia_blocks(cc, rc)
-                wp.atomic_add(SM, k, w, cb, spatial_from_blocks(cc, Bc, Dc))
+                wp.atomic_add(SM, k, cb, w, spatial_from_blocks(cc, Bc, Dc))
         # articulated-body inertias, leaves to root (children's parts added to the parent atomically)
         for j in range(nb - first):
             b = nb - 1 - j
@@ -322,27 +323,27 @@ def table_step_kernel(
                 qv, qdv, jparam[b, _LOWER], jparam[b, _UPPER], jparam[b, _LKE], jparam[b, _LKD], jparam[b, _DAMP],
                 jparam[b, _STIFF], jparam[b, _REST],
             ) + action[w * na + aidx[b]] * (gear[b] * strength)  # fmt: skip
-            IA = SM[k, w, b]
-            pA = SV[k, w, b, _PA]
-            Sb = SV[k, w, b, _S]
+            IA = SM[k, b, w]
+            pA = SV[k, b, _PA, w]
+            Sb = SV[k, b, _S, w]
             Ub = IA @ Sb
             ub = tau - wp.dot(Sb, pA)
             Dinv = 1.0 / (wp.dot(Sb, Ub) + jparam[b, _ARM] + dt_imp * jparam[b, _DAMP])
             Vb = Ub * Dinv
             Ia = IA - wp.outer(Ub, Vb)
-            SV[k, w, b, _U] = Ub
-            SF[k, w, b, _UU] = ub
-            SF[k, w, b, _DINV] = Dinv
+            SV[k, b, _U, w] = Ub
+            SF[k, b, _UU, w] = ub
+            SF[k, b, _DINV, w] = Dinv
             p = parent[b]
-            wp.atomic_add(SM, k, w, p, Ia)
-            wp.atomic_add(SV, k, w, p, _PA, pA + Ia @ SV[k, w, b, _C] + Vb * ub)
+            wp.atomic_add(SM, k, p, w, Ia)
+            wp.atomic_add(SV, k, p, _PA, w, pA + Ia @ SV[k, b, _C, w] + Vb * ub)
         # accelerations, root to leaves, and semi-implicit Euler of the joints
         if floating != 0:
-            SV[k, w, 0, _ACC] = solve6(SM[k, w, 0] + root_arm[0], -SV[k, w, 0, _PA])
+            SV[k, 0, _ACC, w] = solve6(SM[k, 0, w] + root_arm[0], -SV[k, 0, _PA, w])
         for b in range(first, nb):
-            ap = SV[k, w, parent[b], _ACC] + SV[k, w, b, _C]
-            qdd = SF[k, w, b, _DINV] * (SF[k, w, b, _UU] - wp.dot(SV[k, w, b, _U], ap))
-            SV[k, w, b, _ACC] = ap + SV[k, w, b, _S] * qdd
+            ap = SV[k, parent[b], _ACC, w] + SV[k, b, _C, w]
+            qdd = SF[k, b, _DINV, w] * (SF[k, b, _UU, w] - wp.dot(SV[k, b, _U, w], ap))
+            SV[k, b, _ACC, w] = ap + SV[k, b, _S, w] * qdd
             iq = w * nq + qidx[b]
             idd = w * nd + didx[b]
             qdn = read_state(qd_in, qd_buf, s, si, idd) + qdd * dt
@@ -355,7 +356,7 @@ def table_step_kernel(
                 qd_out[idd] = qdn
         if floating != 0:
             # the FREE root at its COM (Newton's FREE joint)
-            acc0 = SV[k, w, 0, _ACC]
+            acc0 = SV[k, 0, _ACC, w]
             iq = w * nq
             idd = w * nd
             w0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 3), read_state(qd_in, qd_buf, s, si, idd + 4),
@@ -403,8 +404,8 @@ def table_contact_wrench_kernel(
                     origin_body, joint_q, joint_qd, q_buf, q_buf, X, SV)  # fmt: skip
     for i in range(nc):
         cb = cbody[i]
-        Xb = X[0, w, cb]
-        fc, cc, rc = ground_contact(Xb, cpoint[i], cradius[i], o, SV[0, w, cb, _V], SV[0, w, cb, _AB],
+        Xb = X[0, cb, w]
+        fc, cc, rc = ground_contact(Xb, cpoint[i], cradius[i], o, SV[0, cb, _V, w], SV[0, cb, _AB, w],
                                     contact_ke[w], contact_kd[w], contact_kf[w], contact_mu[w], 0.0)  # fmt: skip
         cm = wp.transform_point(Xb, com[cb]) - o
         f = wp.spatial_top(fc)
@@ -414,15 +415,31 @@ def table_contact_wrench_kernel(
 # ---------------------------------------------------------------------------------------------
 
 
-def _typed(data: torch.Tensor, grad: torch.Tensor | None, dtype, shape: tuple[int, ...]) -> wp.array:
-    """A Warp array of ``dtype`` and ``shape`` over the float32 tensor ``data`` (and ``grad``)."""
+def _typed(data: torch.Tensor, grad: torch.Tensor | None, dtype, shape: tuple[int, ...], world_major: bool
+           ) -> wp.array:
+    """A Warp array of ``dtype`` and ``shape`` (worlds last) over the float32 tensor ``data`` (and
+    ``grad``). ``world_major`` lays the memory out with each world's entries together (as one CPU
+    thread walks them) instead of with the worlds of an entry together (as a GPU warp reads them);
+    the kernel's indexing is the same."""
     base = warp_view(data, grad)
-    g = None
-    if base.grad is not None:
-        g = wp.array(ptr=base.grad.ptr, dtype=dtype, shape=shape, device=base.device, copy=False)
-        g._keep = base.grad
-    a = wp.array(ptr=base.ptr, dtype=dtype, shape=shape, device=base.device, copy=False, grad=g,
-                 requires_grad=g is not None)  # fmt: skip
+    size = wp.types.type_size_in_bytes(dtype)
+    if world_major:  # physical order (slot, world, rest...)
+        rest = shape[1:-1]
+        inner = [size]
+        for d in reversed(rest[1:]):
+            inner.insert(0, inner[0] * d)
+        per_world = inner[0] * rest[0]
+        strides = (per_world * shape[-1], *inner, per_world)
+    else:
+        strides = None
+    arrays = []
+    for ptr in (base.ptr, None if base.grad is None else base.grad.ptr):
+        arrays.append(None if ptr is None else wp.array(ptr=ptr, dtype=dtype, shape=shape, strides=strides,
+                                                        device=base.device, copy=False))  # fmt: skip
+    a, g = arrays
+    if g is not None:
+        a.grad = g
+        a.requires_grad = True
     a._keep = base
     return a
 
@@ -460,15 +477,16 @@ class TableArticulatedSim(ArticulationSolver):
         """``X, SV, SM, SF`` with ``slots`` substep slots, zeroed (with zeroed gradients while
         recording)."""
         n, b1 = self.num_envs, self.tables.nb + 1
-        shapes = [(wp.transform, (slots, n, b1), 7), (wp.spatial_vector, (slots, n, b1, _NSV), 6),
-                  (wp.spatial_matrix, (slots, n, b1), 36), (wp.float32, (slots, n, b1, _NSF), 1)]  # fmt: skip
+        shapes = [(wp.transform, (slots, b1, n), 7), (wp.spatial_vector, (slots, b1, _NSV, n), 6),
+                  (wp.spatial_matrix, (slots, b1, n), 36), (wp.float32, (slots, b1, _NSF, n), 1)]  # fmt: skip
         sizes = [int(np.prod(s)) * c for _, s, c in shapes]
         dev = wp.device_to_torch(self.device)
         data = torch.zeros(sum(sizes), dtype=torch.float32, device=dev)
         grad = torch.zeros(sum(sizes), dtype=torch.float32, device=dev) if record else None
         out, off = [], 0
         for (dtype, shape, _), size in zip(shapes, sizes, strict=True):
-            out.append(_typed(data[off:off + size], None if grad is None else grad[off:off + size], dtype, shape))
+            out.append(_typed(data[off:off + size], None if grad is None else grad[off:off + size], dtype, shape,
+                              self.device.is_cpu))
             off += size
         return tuple(out)
 
