@@ -69,7 +69,7 @@ class PlanarLocomotionEnv(LocomotionEnv):
     ``contact_mu`` are per world (``("params", name)``) and receive gradients.
     """
 
-    #: both solvers; the fused one eliminates the world-attached D6 root like any other joint
+    #: every solver; the fused and table ones eliminate the world-attached D6 root like any other joint
     solvers = ("fused", "newton", "table")
     #: start pose: root (x, z, pitch) and joint angles, in generalized coordinates
     start_root: Sequence[float] = (0.0, 0.0, 0.0)
