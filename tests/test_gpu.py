@@ -64,6 +64,16 @@ def test_block_dim_does_not_change_the_results(name, block_dim):
     assert torch.equal(r_b, r) and torch.equal(g_b, g)
 
 
+@pytest.mark.parametrize("name", ["ant", "humanoid"])
+def test_table_solver_matches_the_fused_solver_on_cuda(name):
+    # the same model in one table-driven kernel (tests/test_table_solver.py on the CPU): on the card too
+    start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
+    r_t, g_t = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0, solver="table"), start)
+    r_f, g_f = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0), start)
+    torch.testing.assert_close(r_t, r_f, rtol=1e-3, atol=1e-3)
+    torch.testing.assert_close(g_t, g_f, rtol=2e-2, atol=1e-3 * g_f.abs().max().item() + 1e-5)
+
+
 @pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant", "humanoid"] if n in list_envs()])
 def test_cuda_specs(name):
     check_env_specs(make_env(name, num_envs=8, device="cuda:0", seed=0))
