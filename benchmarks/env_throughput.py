@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for name in args.envs:
         supported = getattr(get_env_class(name), "solvers", None)
         for solver in [s for s in args.solvers if s in supported] if supported else [None]:
-            blocks = [b or None for b in args.block_dims or [0]] if solver == "fused" else [None]
+            blocks = [b or None for b in args.block_dims or [0]] if solver in ("fused", "table") else [None]
             maths = [False, True] if solver == "fused" and args.fast_math else [False]
             cases += [(name, solver, b, fm, n) for b in blocks for fm in maths for n in args.num_envs]
     for name, solver, block_dim, fast_math, n in cases:
