@@ -51,7 +51,7 @@ def build(name: str, num_envs: int, device: str, contacts: bool):
     from torchrl_shac.envs import make_env
 
     with contextlib.nullcontext() if contacts else no_contact_points():
-        return make_env(name, num_envs=num_envs, seed=0, device=device)
+        return make_env(name, num_envs=num_envs, seed=0, device=device, solver="fused")
 
 
 def settled_state(env, steps: int):

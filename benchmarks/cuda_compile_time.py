@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = p.parse_args(argv)
     rows = []
     for name in args.envs:
-        env = make_env(name, num_envs=1, seed=0)
+        env = make_env(name, num_envs=1, seed=0, solver="fused")
         source = env.sim.source  # the generated source of the env's fused solver (robot, gear, act_offset, contact)
         for level in args.opt:
             module = fused._load_generated(source, f"aot_{name}_O{level}", {"optimization_level": level})

@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
     rows = []
     for name in args.envs:
-        env = make_env(name, num_envs=1, seed=0)
+        env = make_env(name, num_envs=1, seed=0, solver="fused")
         if args.solver == "table":
             import torchrl_shac.envs.table as module
         else:

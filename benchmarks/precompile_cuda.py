@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps({"module": table.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
 
     for name in args.envs:
-        env = make_env(name, num_envs=1, seed=0)
+        env = make_env(name, num_envs=1, seed=0, solver="fused")
         fast = {"off": [False], "on": [True], "both": [False, True]}[args.fast_math]
         for block_dim in args.block_dims:
             for fast_math in fast:

@@ -35,15 +35,16 @@ import pytest
 HERE = Path(__file__).resolve().parent
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-#: the test modules that build the articulated robots (fused or Newton kernels): run last in a
+#: the test modules that build the articulated robots (table, fused or Newton kernels): run last in a
 #: full run, after the workers' kernels. A module missing here still passes, compiling for itself.
 ROBOT_MODULES = frozenset({"test_actor_window.py", "test_ant_humanoid.py", "test_benchmarks.py", "test_env_core.py",
                            "test_fused_solver.py", "test_gpu.py", "test_hopper_cheetah.py",
                            "test_table_solver.py"})
-#: two workers' jobs, of about equal work (first compiles on a 2-core machine: the docs' pendulum
-#: ~5 s, the Newton path ~50 s and the fused-solver test variants ~45 s, which need it; Cartpole
+#: two workers' jobs, of about equal work (first compiles on a 2-core machine: the table solver,
+#: the robots' CPU default, ~20 s; the docs' pendulum ~5 s, the Newton path ~50 s and the
+#: fused-solver test variants ~45 s, which need it; Cartpole
 #: ~5 s, Humanoid ~65, Ant ~27, Cheetah ~16, Hopper ~9), what the early tests need first
-WORKERS = (("docs_pendulum", "newton", "fused_solver", "table"), ("cartpole", "humanoid", "ant", "cheetah", "hopper"))
+WORKERS = (("table", "docs_pendulum", "newton", "fused_solver"), ("cartpole", "humanoid", "ant", "cheetah", "hopper"))
 
 _workers: list[dict] = []
 _logs: list[Path] = []

@@ -12,8 +12,8 @@ that need no robot run (on a 2-core CI machine the first compile of the suite's 
 Nothing here is asserted: a job that fails only leaves its kernels to be compiled by the tests that
 need them (the caches are keyed by the kernels' source, so a wrong guess costs time, never results).
 
-Jobs: ``cartpole``, ``ant``, ``humanoid``, ``hopper``, ``cheetah`` (each env's default kernels, the
-fused solver for the robots); ``newton`` (Newton's Featherstone path and its forward kinematics, as
+Jobs: ``cartpole`` (its env's kernels), ``ant``, ``humanoid``, ``hopper``, ``cheetah`` (the fused
+solver's kernel of each robot); ``newton`` (Newton's Featherstone path and its forward kinematics, as
 ``solver="newton"`` and the Newton reference in ``test_fused_solver.py`` use them); ``fused_solver``
 (the solver pairs of ``test_fused_solver.py::test_same_equations_as_newton_per_substep``, built by
 that file's own ``_pair``); ``table`` (the table-driven solver's module, the same for every
@@ -50,8 +50,8 @@ def run(job: str) -> None:
         from torchrl_shac.envs import make_env
 
         _step(make_env("cartpole_swingup", num_envs=1, seed=0))
-    elif job in ROBOTS:
-        _step(make_test_env(job, num_envs=1))
+    elif job in ROBOTS:  # the fused kernel of the robot (the CPU default is the table solver: job "table")
+        _step(make_test_env(job, num_envs=1, solver="fused"))
     elif job == "newton":
         env = make_test_env("ant", num_envs=1, solver="newton")
         out = _step(env)["next"]
@@ -63,7 +63,7 @@ def run(job: str) -> None:
         test = t.test_same_equations_as_newton_per_substep
         cases = next(m.args[1] for m in test.pytestmark if m.name == "parametrize")
         for name, implicit in cases:
-            env = make_test_env(name, num_envs=1)
+            env = make_test_env(name, num_envs=1, solver="fused")
             td = env.reset()
             q, qd = td["state", "joint_q"], td["state", "joint_qd"]
             params = {k: td["params", k] for k in env.param_keys}

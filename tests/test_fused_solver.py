@@ -58,7 +58,7 @@ def _pair(env, implicit: bool):
     "name, implicit", [("ant", True), ("ant", False), ("humanoid", True), ("hopper", True), ("cheetah", True)]
 )
 def test_same_equations_as_newton_per_substep(name, implicit):
-    env = make_test_env(name, num_envs=4)
+    env = make_test_env(name, num_envs=4, solver="fused")
     td = env.reset()  # stochastic init: feet on or near the ground, random joint angles and rates
     q, qd = td["state", "joint_q"], td["state", "joint_qd"]
     params = {k: td["params", k] for k in env.param_keys}
@@ -75,7 +75,7 @@ def test_same_equations_as_newton_per_substep(name, implicit):
 def test_dynamics_are_translation_invariant():
     """Shifting a world horizontally shifts its trajectory and changes nothing else (the fused
     solver's root armature acts at the COM; Newton's, at the world origin, would not pass)."""
-    env = make_test_env("ant", num_envs=2)
+    env = make_test_env("ant", num_envs=2, solver="fused")
     td = env.reset()
     q, qd = td["state", "joint_q"], td["state", "joint_qd"]
     params = {k: td["params", k] for k in env.param_keys}
@@ -114,7 +114,7 @@ def test_contact_wrenches_match_newton():
 
 
 def test_gradients_reach_every_input():
-    env = make_test_env("ant", num_envs=2)
+    env = make_test_env("ant", num_envs=2, solver="fused")
     td = env.reset()
     a = torch.zeros(2, env.action_dim, requires_grad=True)
     td["action"] = a
@@ -130,7 +130,7 @@ def test_gradients_reach_every_input():
 
 
 def test_every_physics_parameter_gets_a_gradient_in_contact():
-    env = make_test_env("ant", num_envs=2)
+    env = make_test_env("ant", num_envs=2, solver="fused")
     td = env.reset()
     with torch.no_grad():  # settle onto the ground
         for _ in range(10):
@@ -162,23 +162,31 @@ def test_solver_argument_is_validated():
 
 
 def test_solver_options_are_validated_and_block_dim_changes_nothing_on_cpu():
+    fused = {"solver": "fused"}
     with pytest.raises(ValueError, match=r"solver_options \['bogus'\].*takes \['block_dim', 'fast_math'\]"):
-        make_env("ant", num_envs=1, solver_options={"bogus": 1})
+        make_env("ant", num_envs=1, solver_options={"bogus": 1}, **fused)
     with pytest.raises(ValueError, match="not options of solver='newton'"):
         make_env("ant", num_envs=1, solver="newton", solver_options={"block_dim": 32})
     with pytest.raises(ValueError, match="block_dim must be None or an int"):
-        make_env("ant", num_envs=1, solver_options={"block_dim": 0})
+        make_env("ant", num_envs=1, solver_options={"block_dim": 0}, **fused)
     with pytest.raises(ValueError, match="fast_math must be True or False"):
-        make_env("ant", num_envs=1, solver_options={"fast_math": 1})
+        make_env("ant", num_envs=1, solver_options={"fast_math": 1}, **fused)
     # on the CPU the block size and fast math are CUDA build details: same module, same trajectory
-    a = make_env("ant", num_envs=2, seed=3)
-    b = make_env("ant", num_envs=2, seed=3, solver_options={"block_dim": 32, "fast_math": True})
+    a = make_env("ant", num_envs=2, seed=3, **fused)
+    b = make_env("ant", num_envs=2, seed=3, solver_options={"block_dim": 32, "fast_math": True}, **fused)
     assert b.sim.block_dim == 32 and b.sim.fast_math and a.sim._module is b.sim._module
     ta, tb = a.reset(), b.reset()
     for _ in range(3):
         ta["action"] = tb["action"] = torch.full((2, 8), 0.3)
         ta, tb = step_mdp(a.step(ta)), step_mdp(b.step(tb))
     assert torch.equal(ta["state", "joint_q"], tb["state", "joint_q"])
+
+
+def test_the_default_solver_is_the_faster_one_of_the_device():
+    # CPU: the table-driven kernel (3-4x faster there); CUDA: the fused one (docs/solvers.md)
+    env = make_env("hopper", num_envs=1)
+    assert env.solver == "table" and type(env.sim).__name__ == "TableArticulatedSim"
+    assert dict(type(env).default_solver) == {"cpu": "table", "cuda": "fused"}
 
 
 def test_drives_on_a_planar_root_are_refused_and_implicit_contact_must_be_a_bool():
@@ -202,7 +210,7 @@ def test_unsupported_topology_is_refused():
 
 
 def test_generated_source_is_deterministic_and_cached(tmp_path, monkeypatch):
-    env = make_test_env("ant", num_envs=1)
+    env = make_test_env("ant", num_envs=1, solver="fused")
     src = generate_kernel_source(env.sim.template, gear=env.gear)
     assert src == generate_kernel_source(env.sim.template, gear=env.gear)
     assert "def control_step_kernel(" in src and "def contact_wrench_kernel(" in src

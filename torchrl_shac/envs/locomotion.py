@@ -16,6 +16,7 @@ its heading (body x) with the horizontal direction to the target, and the last a
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 
 import numpy as np
 import torch
@@ -24,7 +25,7 @@ import warp as wp
 
 from torchrl_shac.envs._bridge import to_warp, warp_view
 from torchrl_shac.envs.articulation import ArticulatedSim, ArticulationSolver
-from torchrl_shac.envs.base import WarpEnv
+from torchrl_shac.envs.base import WarpEnv, resolve_device
 from torchrl_shac.envs.fused import FusedArticulatedSim
 from torchrl_shac.envs.table import TableArticulatedSim
 
@@ -128,11 +129,15 @@ class LocomotionEnv(WarpEnv):
     constants), :meth:`_compute_reward` and :meth:`_compute_terminated`.
 
     Keyword Args:
-        solver: ``"fused"`` (the default where :attr:`solvers` lists it):
-            :class:`~torchrl_shac.envs.fused.FusedArticulatedSim`, one generated Warp kernel per
-            control step (the articulated-body algorithm, all substeps fused); ``"newton"``:
+        solver: ``"fused"``: :class:`~torchrl_shac.envs.fused.FusedArticulatedSim`, one generated
+            Warp kernel per control step (the articulated-body algorithm, all substeps fused);
+            ``"table"``: :class:`~torchrl_shac.envs.table.TableArticulatedSim`, the same model in one
+            table-driven kernel for every robot; ``"newton"``:
             :class:`~torchrl_shac.envs.articulation.ArticulatedSim`, Newton's Featherstone kernels
-            (the reference the fused solver is tested against).
+            (the reference the fused solver is tested against). ``None`` (default):
+            :attr:`default_solver` of the device type, ``"table"`` on the CPU and ``"fused"`` on
+            CUDA, the faster one on each (docs/solvers.md). The two integrate the same model and
+            agree to float32 rounding.
         solver_options: keyword arguments of the solver class, e.g. ``{"block_dim": 32}`` for the
             fused solver's CUDA block size (see
             :class:`~torchrl_shac.envs.fused.FusedArticulatedSim`); checked against the solver
@@ -166,8 +171,11 @@ class LocomotionEnv(WarpEnv):
     contact_mu: float = 0.75
 
     # ------------------------------------------------------------------ construction
-    #: the ``solver=`` values this robot supports, the first being the default
+    #: the ``solver=`` values this robot supports
     solvers: Sequence[str] = SOLVERS
+    #: the solver ``solver=None`` picks, per device type: the table-driven kernel is 3-4x faster
+    #: than the fused one on a CPU and slower on an H100 (docs/solvers.md)
+    default_solver: Mapping[str, str] = MappingProxyType({"cpu": "table", "cuda": "fused"})
 
     def __init__(
         self,
@@ -177,7 +185,8 @@ class LocomotionEnv(WarpEnv):
         solver_options: Mapping[str, object] | None = None,
         **kwargs,
     ) -> None:
-        solver = self.solvers[0] if solver is None else solver
+        if solver is None:
+            solver = self.default_solver[resolve_device(kwargs.get("device", "cpu")).type]
         if solver not in self.solvers:
             raise ValueError(f"solver={solver!r}: {type(self).__name__} supports {list(self.solvers)}")
         options = dict(solver_options or {})
