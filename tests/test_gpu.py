@@ -26,12 +26,17 @@ def _reward_and_action_gradient(env, start):
     return total.detach().cpu(), g.cpu()
 
 
-@pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant", "humanoid"] if n in list_envs()])
-def test_cuda_matches_cpu_forward_and_gradient(name):
+#: (env, solver): the same solver on both devices (the robots' default differs: table on the CPU, fused on CUDA)
+_DEVICE_CASES = [("cartpole_swingup", None)] + [(n, s) for n in ("ant", "humanoid") for s in ("fused", "table")]
+
+
+@pytest.mark.parametrize("name, solver", [c for c in _DEVICE_CASES if c[0] in list_envs()])
+def test_cuda_matches_cpu_forward_and_gradient(name, solver):
+    kw = {} if solver is None else {"solver": solver}
     # the same start state on both devices (CPU and CUDA generators draw different numbers)
-    start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
-    r_cpu, g_cpu = _reward_and_action_gradient(make_env(name, num_envs=4, device="cpu", seed=0), start)
-    r_gpu, g_gpu = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0), start)
+    start = make_env(name, num_envs=4, device="cpu", seed=0, **kw).reset()
+    r_cpu, g_cpu = _reward_and_action_gradient(make_env(name, num_envs=4, device="cpu", seed=0, **kw), start)
+    r_gpu, g_gpu = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0, **kw), start)
     torch.testing.assert_close(r_gpu, r_cpu, rtol=1e-3, atol=1e-3)
     torch.testing.assert_close(g_gpu, g_cpu, rtol=2e-2, atol=1e-3 * g_cpu.abs().max().item() + 1e-5)
 
