@@ -4,6 +4,7 @@
 # Stage the wheels and the precompiled kernels first (`bash benchmarks/stage_device.sh` here prints the
 # calls that carry them; docs/benchmarks.md, *Owed measurements*), then on the warm machine:
 #   bash benchmarks/gpu_suite.sh fused        # issue 3: fused solver (cold start, throughput, kernel times), GPU tests
+#   bash benchmarks/gpu_suite.sh table        # issue 4: the table solver on the card: its GPU tests, block sizes, ncu
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
 #   bash benchmarks/gpu_suite.sh fastmath     # issue 4: the fused kernel with --use_fast_math: speed, and its GPU test
@@ -47,6 +48,18 @@ add_policy() {  # add_policy LABEL RUN: "--policy LABEL=runs/RUN_s0/...,runs/RUN
   [ -n "$ps" ] && args+=(--policy "$1=$ps")
 }
 case "$what" in
+  table)  # issue 4: the table-driven solver (solver="table") on the card (precompile_cuda.py --table skips NVRTC):
+          # its GPU tests, its kernel times per CUDA block size (a launch parameter: no extra compile), and
+          # Nsight Compute on its Ant kernel (the sections of the session-16 profile of the fused kernel)
+    timeout 200 python -m pytest -q -m gpu tests -p no:cacheprovider -k "cuda_matches_cpu or table" 2>&1 | tail -3
+    timeout 150 python benchmarks/env_throughput.py --envs ant humanoid --solvers table --num-envs 64 \
+      --block-dims 0 8 32 --raw-only --kernel-times --repeats 3 --device cuda:0 --out "$OUT/tp_table_blocks.json" \
+      2>&1 | grep "^| "
+    timeout 200 "${NCU:-/usr/local/cuda/bin/ncu}" --kernel-name regex:table_step --launch-skip 2 --launch-count 2 --section WarpStateStats \
+      --section SchedulerStats --section Occupancy --section LaunchStats --section SpeedOfLight \
+      --section MemoryWorkloadAnalysis --section ComputeWorkloadAnalysis \
+      python benchmarks/kernel_profile.py --env ant --num-envs 64 --solver table > "$OUT/ncu_table_ant.txt" 2>&1
+    grep -i "stall\|IPC\|Hit Rate\|Duration" "$OUT/ncu_table_ant.txt" | head -30 ;;
   fused)  # issue 3: the fused solver at 64..4096 worlds (cold start, throughput, kernel times), then the GPU tests
     timeout 120 python benchmarks/first_step_time.py --envs ant humanoid --device cuda:0 2>&1 | grep -v -i warn \
       | tee "$OUT/first_step.jsonl"
