@@ -71,8 +71,8 @@ def test_same_gradients_as_fused(name, steps, rtol):
 
 
 def test_recording_does_not_change_the_step():
-    """While recording every substep has its own scratch slot; otherwise one slot is reused
-    (cleared each substep). Both give the same states."""
+    """Recording (for the backward, which replays each substep into the shared scratch slot) and
+    not recording give the same states."""
     env = make_test_env("humanoid", num_envs=2, solver="table")
     td = env.reset()
     td["action"] = torch.rand(2, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
@@ -128,3 +128,24 @@ def test_bad_input_is_refused():
     template.joint_axis[d] = (1.0, 0.0, 0.0)
     with pytest.raises(NotImplementedError, match="orthonormal axes"):
         RobotTables(template, env.gear, env.sim.act_offset)
+
+
+def test_backward_after_other_steps_overwrote_the_scratch():
+    """The scratch slot is shared by every step; the backward refills it from each substep's
+    recorded input, so steps run between a window's forward and its backward change nothing."""
+    env = make_test_env("ant", num_envs=2, solver="table")
+    td = env.reset()
+    grads = []
+    for interleave in (False, True):
+        actions = (torch.rand(3, 2, env.action_dim, generator=torch.Generator().manual_seed(4)) * 2 - 1)
+        actions.requires_grad_(True)
+        total = rollout_return(env, td, actions)
+        if interleave:
+            with torch.no_grad():  # overwrite the scratch with an unrelated state
+                other = td.clone()
+                other["action"] = torch.ones(2, env.action_dim)
+                env.step(other)
+        total.backward()
+        grads.append(actions.grad)
+    assert grads[0].abs().sum() > 0
+    assert torch.equal(grads[0], grads[1])

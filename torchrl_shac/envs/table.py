@@ -27,10 +27,14 @@ but not the loop's forward before the code that follows it, and a value carried 
 iteration to the next in a local variable would be lost. So nothing crosses an iteration or a
 loop in a local: every pass reads what earlier passes wrote to scratch arrays (``X``: body
 poses; ``SV``: the spatial vectors ``S, v, c, abar, U, acc`` and the accumulated bias force;
-``SM``: the accumulated articulated inertia; ``SF``: ``u``, ``D^-1``), sums over children and
-contact points are atomic adds (which Warp does not replay), and while recording every substep
-has its own scratch slot, written once. Gradients flow to the action, the incoming state and the
-per-world parameters, as in the fused solver.
+``SM``: the accumulated articulated inertia; ``SF``: ``u``, ``D^-1``), and sums over children and
+contact points are atomic adds (which Warp does not replay). The scratch is **one slot**, reused
+by every substep of every step: the backward pass replays a whole substep
+(``wp.func_replay``) before its adjoint, refilling the slot from the substep's recorded input
+state, and the adjoint of each store resets that entry's gradient (Warp's overwrite rule), so
+the slot's gradients start from zero for every substep. Recording memory is then that of the
+substep states alone, as in the fused solver. Gradients flow to the action, the incoming state
+and the per-world parameters, as in the fused solver.
 """
 
 from __future__ import annotations
@@ -252,6 +256,165 @@ def _kinematics_replay(
     return wp.transform_point(X[k, origin_body, w], com[origin_body])
 
 
+@wp.func
+def _substep(
+    w: int, s: int,
+    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
+    didx: wp.array(dtype=wp.int32), aidx: wp.array(dtype=wp.int32), gear: wp.array(dtype=wp.float32),
+    X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform), axis: wp.array(dtype=wp.vec3),
+    mass: wp.array(dtype=wp.float32), com: wp.array(dtype=wp.vec3), inertia: wp.array(dtype=wp.mat33),
+    jparam: wp.array2d(dtype=wp.float32), cbody: wp.array(dtype=wp.int32), cpoint: wp.array(dtype=wp.vec3),
+    cradius: wp.array(dtype=wp.float32), root_arm: wp.array(dtype=wp.spatial_matrix),
+    gravity: wp.vec3, floating: int, origin_body: int, nb: int, nc: int, nq: int, nd: int, na: int,
+    q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
+    q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
+    action: wp.array(dtype=wp.float32), action_strength: wp.array(dtype=wp.float32),
+    contact_ke: wp.array(dtype=wp.float32), contact_kd: wp.array(dtype=wp.float32),
+    contact_kf: wp.array(dtype=wp.float32), contact_mu: wp.array(dtype=wp.float32),
+    num_substeps: int, num_slots: int, dt: float, implicit: int,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    SM: wp.array3d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32),
+    q_out: wp.array(dtype=wp.float32), qd_out: wp.array(dtype=wp.float32),
+):  # fmt: skip
+    """Substep ``s`` of world ``w``: the passes of the module docstring, in the one scratch slot."""
+    k = 0
+    ke = contact_ke[w]
+    kd = contact_kd[w]
+    kf = contact_kf[w]
+    mu = contact_mu[w]
+    strength = action_strength[w]
+    dt_imp = dt * float(implicit)
+    first = floating
+    si = (s + num_slots - 1) % num_slots
+    so = s % num_slots
+    for b in range(nb + 1):  # the accumulators
+        SM[k, b, w] = wp.spatial_matrix()
+        SV[k, b, _PA, w] = wp.spatial_vector()
+    o = _kinematics(w, k, s, si, floating, nb, nq, nd, parent, prismatic, qidx, didx, X_p, X_c_inv, axis, com,
+                    origin_body, q_in, qd_in, q_buf, qd_buf, X, SV)  # fmt: skip
+    # rigid-body inertias and bias forces (gravity included)
+    for b in range(nb):
+        mb = mass[b]
+        if mb > 0.0:
+            Xb = X[k, b, w]
+            R = wp.quat_to_matrix(wp.transform_get_rotation(Xb))
+            cm = wp.transform_point(Xb, com[b]) - o
+            Ib = spatial_inertia_at(mb, cm, R @ inertia[b] @ wp.transpose(R))
+            fg = gravity * mb
+            vb = SV[k, b, _V, w]
+            wp.atomic_add(SM, k, b, w, Ib)
+            wp.atomic_add(SV, k, b, _PA, w, crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg)))
+    # ground contact at every contact point
+    for i in range(nc):
+        cb = cbody[i]
+        fc, cc, rc = ground_contact(X[k, cb, w], cpoint[i], cradius[i], o, SV[k, cb, _V, w], SV[k, cb, _AB, w],
+                                    ke, kd, kf, mu, dt_imp)  # fmt: skip
+        wp.atomic_sub(SV, k, cb, _PA, w, fc)
+        if implicit != 0:
+            Bc, Dc = contact_inertia_blocks(cc, rc)
+            wp.atomic_add(SM, k, cb, w, spatial_from_blocks(cc, Bc, Dc))
+    # articulated-body inertias, leaves to root (children's parts added to the parent atomically)
+    for j in range(nb - first):
+        b = nb - 1 - j
+        d = didx[b]
+        qv = read_state(q_in, q_buf, s, si, w * nq + qidx[b])
+        qdv = read_state(qd_in, qd_buf, s, si, w * nd + d)
+        tau = joint_passive_force(
+            qv, qdv, jparam[b, _LOWER], jparam[b, _UPPER], jparam[b, _LKE], jparam[b, _LKD], jparam[b, _DAMP],
+            jparam[b, _STIFF], jparam[b, _REST],
+        ) + action[w * na + aidx[b]] * (gear[b] * strength)  # fmt: skip
+        IA = SM[k, b, w]
+        pA = SV[k, b, _PA, w]
+        Sb = SV[k, b, _S, w]
+        Ub = IA @ Sb
+        ub = tau - wp.dot(Sb, pA)
+        Dinv = 1.0 / (wp.dot(Sb, Ub) + jparam[b, _ARM] + dt_imp * jparam[b, _DAMP])
+        Vb = Ub * Dinv
+        Ia = IA - wp.outer(Ub, Vb)
+        SV[k, b, _U, w] = Ub
+        SF[k, b, _UU, w] = ub
+        SF[k, b, _DINV, w] = Dinv
+        p = parent[b]
+        wp.atomic_add(SM, k, p, w, Ia)
+        wp.atomic_add(SV, k, p, _PA, w, pA + Ia @ SV[k, b, _C, w] + Vb * ub)
+    # accelerations, root to leaves, and semi-implicit Euler of the joints
+    if floating != 0:
+        SV[k, 0, _ACC, w] = solve6(SM[k, 0, w] + root_arm[0], -SV[k, 0, _PA, w])
+    for b in range(first, nb):
+        ap = SV[k, parent[b], _ACC, w] + SV[k, b, _C, w]
+        qdd = SF[k, b, _DINV, w] * (SF[k, b, _UU, w] - wp.dot(SV[k, b, _U, w], ap))
+        SV[k, b, _ACC, w] = ap + SV[k, b, _S, w] * qdd
+        iq = w * nq + qidx[b]
+        idd = w * nd + didx[b]
+        qdn = read_state(qd_in, qd_buf, s, si, idd) + qdd * dt
+        qn = read_state(q_in, q_buf, s, si, iq) + qdn * dt
+        if s < num_substeps - 1:
+            q_buf[so, iq] = qn
+            qd_buf[so, idd] = qdn
+        else:
+            q_out[iq] = qn
+            qd_out[idd] = qdn
+    if floating != 0:
+        # the FREE root at its COM (Newton's FREE joint)
+        acc0 = SV[k, 0, _ACC, w]
+        iq = w * nq
+        idd = w * nd
+        w0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 3), read_state(qd_in, qd_buf, s, si, idd + 4),
+                     read_state(qd_in, qd_buf, s, si, idd + 5))  # fmt: skip
+        vc0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 0), read_state(qd_in, qd_buf, s, si, idd + 1),
+                      read_state(qd_in, qd_buf, s, si, idd + 2))  # fmt: skip
+        r0 = wp.quat(read_state(q_in, q_buf, s, si, iq + 3), read_state(q_in, q_buf, s, si, iq + 4),
+                     read_state(q_in, q_buf, s, si, iq + 5), read_state(q_in, q_buf, s, si, iq + 6))  # fmt: skip
+        w_new = w0 + wp.spatial_bottom(acc0) * dt
+        vc_new = vc0 + (wp.spatial_top(acc0) + wp.cross(w0, vc0)) * dt
+        r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))
+        x_new = o + vc_new * dt - wp.quat_rotate(r_new, com[0])
+        if s < num_substeps - 1:
+            for i in range(3):
+                q_buf[so, iq + i] = x_new[i]
+                qd_buf[so, idd + i] = vc_new[i]
+                qd_buf[so, idd + 3 + i] = w_new[i]
+            for i in range(4):
+                q_buf[so, iq + 3 + i] = r_new[i]
+        else:
+            for i in range(3):
+                q_out[iq + i] = x_new[i]
+                qd_out[idd + i] = vc_new[i]
+                qd_out[idd + 3 + i] = w_new[i]
+            for i in range(4):
+                q_out[iq + 3 + i] = r_new[i]
+
+
+@wp.func_replay(_substep)
+def _substep_replay(
+    w: int, s: int,
+    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
+    didx: wp.array(dtype=wp.int32), aidx: wp.array(dtype=wp.int32), gear: wp.array(dtype=wp.float32),
+    X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform), axis: wp.array(dtype=wp.vec3),
+    mass: wp.array(dtype=wp.float32), com: wp.array(dtype=wp.vec3), inertia: wp.array(dtype=wp.mat33),
+    jparam: wp.array2d(dtype=wp.float32), cbody: wp.array(dtype=wp.int32), cpoint: wp.array(dtype=wp.vec3),
+    cradius: wp.array(dtype=wp.float32), root_arm: wp.array(dtype=wp.spatial_matrix),
+    gravity: wp.vec3, floating: int, origin_body: int, nb: int, nc: int, nq: int, nd: int, na: int,
+    q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
+    q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
+    action: wp.array(dtype=wp.float32), action_strength: wp.array(dtype=wp.float32),
+    contact_ke: wp.array(dtype=wp.float32), contact_kd: wp.array(dtype=wp.float32),
+    contact_kf: wp.array(dtype=wp.float32), contact_mu: wp.array(dtype=wp.float32),
+    num_substeps: int, num_slots: int, dt: float, implicit: int,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    SM: wp.array3d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32),
+    q_out: wp.array(dtype=wp.float32), qd_out: wp.array(dtype=wp.float32),
+):  # fmt: skip
+    """What the backward pass replays of a substep: all of it, refilling the scratch slot that the
+    later substeps overwrote (the adjoint of each store then resets that entry's gradient)."""
+    _substep(
+        w, s, parent, prismatic, qidx, didx, aidx, gear, X_p, X_c_inv, axis, mass, com, inertia, jparam, cbody,
+        cpoint, cradius, root_arm, gravity, floating, origin_body, nb, nc, nq, nd, na, q_in, qd_in, q_buf, qd_buf,
+        action, action_strength, contact_ke, contact_kd, contact_kf, contact_mu, num_substeps, num_slots, dt,
+        implicit, X, SV, SM, SF, q_out, qd_out,
+    )  # fmt: skip
+
+
 @wp.kernel
 def table_step_kernel(
     parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
@@ -266,123 +429,20 @@ def table_step_kernel(
     action: wp.array(dtype=wp.float32), action_strength: wp.array(dtype=wp.float32),
     contact_ke: wp.array(dtype=wp.float32), contact_kd: wp.array(dtype=wp.float32),
     contact_kf: wp.array(dtype=wp.float32), contact_mu: wp.array(dtype=wp.float32),
-    num_substeps: int, num_slots: int, dt: float, implicit: int, clear: int,
+    num_substeps: int, num_slots: int, dt: float, implicit: int,
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
     SM: wp.array3d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32),
     q_out: wp.array(dtype=wp.float32), qd_out: wp.array(dtype=wp.float32),
 ):  # fmt: skip
-    """One control step of world ``wp.tid()``: ``num_substeps`` substeps of the module
-    docstring's passes. ``clear``: zero the accumulators first (reused scratch slots)."""
+    """One control step of world ``wp.tid()``: ``num_substeps`` substeps (:func:`_substep`)."""
     w = wp.tid()
-    ke = contact_ke[w]
-    kd = contact_kd[w]
-    kf = contact_kf[w]
-    mu = contact_mu[w]
-    strength = action_strength[w]
-    dt_imp = dt * float(implicit)
-    first = floating
-    nk = X.shape[0]
     for s in range(num_substeps):
-        si = (s + num_slots - 1) % num_slots
-        so = s % num_slots
-        k = s % nk
-        if clear != 0:
-            for b in range(nb + 1):
-                SM[k, b, w] = wp.spatial_matrix()
-                SV[k, b, _PA, w] = wp.spatial_vector()
-        o = _kinematics(w, k, s, si, floating, nb, nq, nd, parent, prismatic, qidx, didx, X_p, X_c_inv, axis, com,
-                        origin_body, q_in, qd_in, q_buf, qd_buf, X, SV)  # fmt: skip
-        # rigid-body inertias and bias forces (gravity included)
-        for b in range(nb):
-            mb = mass[b]
-            if mb > 0.0:
-                Xb = X[k, b, w]
-                R = wp.quat_to_matrix(wp.transform_get_rotation(Xb))
-                cm = wp.transform_point(Xb, com[b]) - o
-                Ib = spatial_inertia_at(mb, cm, R @ inertia[b] @ wp.transpose(R))
-                fg = gravity * mb
-                vb = SV[k, b, _V, w]
-                wp.atomic_add(SM, k, b, w, Ib)
-                wp.atomic_add(SV, k, b, _PA, w, crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg)))
-        # ground contact at every contact point
-        for i in range(nc):
-            cb = cbody[i]
-            fc, cc, rc = ground_contact(X[k, cb, w], cpoint[i], cradius[i], o, SV[k, cb, _V, w], SV[k, cb, _AB, w],
-                                        ke, kd, kf, mu, dt_imp)  # fmt: skip
-            wp.atomic_sub(SV, k, cb, _PA, w, fc)
-            if implicit != 0:
-                Bc, Dc = contact_inertia_blocks(cc, rc)
-                wp.atomic_add(SM, k, cb, w, spatial_from_blocks(cc, Bc, Dc))
-        # articulated-body inertias, leaves to root (children's parts added to the parent atomically)
-        for j in range(nb - first):
-            b = nb - 1 - j
-            d = didx[b]
-            qv = read_state(q_in, q_buf, s, si, w * nq + qidx[b])
-            qdv = read_state(qd_in, qd_buf, s, si, w * nd + d)
-            tau = joint_passive_force(
-                qv, qdv, jparam[b, _LOWER], jparam[b, _UPPER], jparam[b, _LKE], jparam[b, _LKD], jparam[b, _DAMP],
-                jparam[b, _STIFF], jparam[b, _REST],
-            ) + action[w * na + aidx[b]] * (gear[b] * strength)  # fmt: skip
-            IA = SM[k, b, w]
-            pA = SV[k, b, _PA, w]
-            Sb = SV[k, b, _S, w]
-            Ub = IA @ Sb
-            ub = tau - wp.dot(Sb, pA)
-            Dinv = 1.0 / (wp.dot(Sb, Ub) + jparam[b, _ARM] + dt_imp * jparam[b, _DAMP])
-            Vb = Ub * Dinv
-            Ia = IA - wp.outer(Ub, Vb)
-            SV[k, b, _U, w] = Ub
-            SF[k, b, _UU, w] = ub
-            SF[k, b, _DINV, w] = Dinv
-            p = parent[b]
-            wp.atomic_add(SM, k, p, w, Ia)
-            wp.atomic_add(SV, k, p, _PA, w, pA + Ia @ SV[k, b, _C, w] + Vb * ub)
-        # accelerations, root to leaves, and semi-implicit Euler of the joints
-        if floating != 0:
-            SV[k, 0, _ACC, w] = solve6(SM[k, 0, w] + root_arm[0], -SV[k, 0, _PA, w])
-        for b in range(first, nb):
-            ap = SV[k, parent[b], _ACC, w] + SV[k, b, _C, w]
-            qdd = SF[k, b, _DINV, w] * (SF[k, b, _UU, w] - wp.dot(SV[k, b, _U, w], ap))
-            SV[k, b, _ACC, w] = ap + SV[k, b, _S, w] * qdd
-            iq = w * nq + qidx[b]
-            idd = w * nd + didx[b]
-            qdn = read_state(qd_in, qd_buf, s, si, idd) + qdd * dt
-            qn = read_state(q_in, q_buf, s, si, iq) + qdn * dt
-            if s < num_substeps - 1:
-                q_buf[so, iq] = qn
-                qd_buf[so, idd] = qdn
-            else:
-                q_out[iq] = qn
-                qd_out[idd] = qdn
-        if floating != 0:
-            # the FREE root at its COM (Newton's FREE joint)
-            acc0 = SV[k, 0, _ACC, w]
-            iq = w * nq
-            idd = w * nd
-            w0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 3), read_state(qd_in, qd_buf, s, si, idd + 4),
-                         read_state(qd_in, qd_buf, s, si, idd + 5))  # fmt: skip
-            vc0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 0), read_state(qd_in, qd_buf, s, si, idd + 1),
-                          read_state(qd_in, qd_buf, s, si, idd + 2))  # fmt: skip
-            r0 = wp.quat(read_state(q_in, q_buf, s, si, iq + 3), read_state(q_in, q_buf, s, si, iq + 4),
-                         read_state(q_in, q_buf, s, si, iq + 5), read_state(q_in, q_buf, s, si, iq + 6))  # fmt: skip
-            w_new = w0 + wp.spatial_bottom(acc0) * dt
-            vc_new = vc0 + (wp.spatial_top(acc0) + wp.cross(w0, vc0)) * dt
-            r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))
-            x_new = o + vc_new * dt - wp.quat_rotate(r_new, com[0])
-            if s < num_substeps - 1:
-                for i in range(3):
-                    q_buf[so, iq + i] = x_new[i]
-                    qd_buf[so, idd + i] = vc_new[i]
-                    qd_buf[so, idd + 3 + i] = w_new[i]
-                for i in range(4):
-                    q_buf[so, iq + 3 + i] = r_new[i]
-            else:
-                for i in range(3):
-                    q_out[iq + i] = x_new[i]
-                    qd_out[idd + i] = vc_new[i]
-                    qd_out[idd + 3 + i] = w_new[i]
-                for i in range(4):
-                    q_out[iq + 3 + i] = r_new[i]
+        _substep(
+            w, s, parent, prismatic, qidx, didx, aidx, gear, X_p, X_c_inv, axis, mass, com, inertia, jparam, cbody,
+            cpoint, cradius, root_arm, gravity, floating, origin_body, nb, nc, nq, nd, na, q_in, qd_in, q_buf, qd_buf,
+            action, action_strength, contact_ke, contact_kd, contact_kf, contact_mu, num_substeps, num_slots, dt,
+            implicit, X, SV, SM, SF, q_out, qd_out,
+        )  # fmt: skip
 
 
 @wp.kernel(enable_backward=False)
@@ -473,16 +533,15 @@ class TableArticulatedSim(ArticulationSolver):
 
     # scratch ----------------------------------------------------------------------------------
 
-    def _scratch_arrays(self, slots: int, record: bool) -> tuple[wp.array, ...]:
-        """``X, SV, SM, SF`` with ``slots`` substep slots, zeroed (with zeroed gradients while
-        recording)."""
+    def _scratch_arrays(self, slots: int, grad: bool) -> tuple[wp.array, ...]:
+        """``X, SV, SM, SF`` with ``slots`` slots, zeroed (with zeroed gradients if ``grad``)."""
         n, b1 = self.num_envs, self.tables.nb + 1
         shapes = [(wp.transform, (slots, b1, n), 7), (wp.spatial_vector, (slots, b1, _NSV, n), 6),
                   (wp.spatial_matrix, (slots, b1, n), 36), (wp.float32, (slots, b1, _NSF, n), 1)]  # fmt: skip
         sizes = [int(np.prod(s)) * c for _, s, c in shapes]
         dev = wp.device_to_torch(self.device)
         data = torch.zeros(sum(sizes), dtype=torch.float32, device=dev)
-        grad = torch.zeros(sum(sizes), dtype=torch.float32, device=dev) if record else None
+        grad = torch.zeros(sum(sizes), dtype=torch.float32, device=dev) if grad else None
         out, off = [], 0
         for (dtype, shape, _), size in zip(shapes, sizes, strict=True):
             out.append(_typed(data[off:off + size], None if grad is None else grad[off:off + size], dtype, shape,
@@ -491,7 +550,12 @@ class TableArticulatedSim(ArticulationSolver):
         return tuple(out)
 
     def _buffers(self, record: bool) -> tuple[wp.array, ...]:
+        """The substep states between the control step's input and output (``substeps - 1``
+        fresh slots with zeroed gradients while recording, else two reused slots) and the one
+        scratch slot (with gradients), shared by every step: the backward refills it."""
         n = self.num_envs
+        if "s" not in self._scratch:
+            self._scratch["s"] = self._scratch_arrays(1, True)
         if record:
             slots = max(self.substeps - 1, 1)
             nq, nd = slots * n * self.coords_per_world, slots * n * self.dofs_per_world
@@ -499,12 +563,10 @@ class TableArticulatedSim(ArticulationSolver):
             data = torch.empty(nq + nd, dtype=torch.float32, device=dev)
             grad = torch.zeros(nq + nd, dtype=torch.float32, device=dev)
             return (warp_view(data[:nq].view(slots, -1), grad[:nq].view(slots, -1)),
-                    warp_view(data[nq:].view(slots, -1), grad[nq:].view(slots, -1)),
-                    *self._scratch_arrays(self.substeps, True))  # fmt: skip
+                    warp_view(data[nq:].view(slots, -1), grad[nq:].view(slots, -1)), *self._scratch["s"])  # fmt: skip
         if "q" not in self._scratch:
             self._scratch["q"] = wp.zeros((2, n * self.coords_per_world), dtype=wp.float32, device=self.device)
             self._scratch["qd"] = wp.zeros((2, n * self.dofs_per_world), dtype=wp.float32, device=self.device)
-            self._scratch["s"] = self._scratch_arrays(1, False)
         return self._scratch["q"], self._scratch["qd"], *self._scratch["s"]
 
     # the contract -----------------------------------------------------------------------------
@@ -531,7 +593,7 @@ class TableArticulatedSim(ArticulationSolver):
                     t["root_arm"], wp.vec3(*self.tables.gravity), c["floating"], c["origin_body"], c["nb"], c["nc"],
                     c["nq"], c["nd"], self.act_dim, joint_q, joint_qd, qb, qdb, action, params["action_strength"],
                     params["contact_ke"], params["contact_kd"], params["contact_kf"], params["contact_mu"],
-                    self.substeps, qb.shape[0], self.dt, int(self.implicit_contact), int(not record), X, SV, SM, SF],
+                    self.substeps, qb.shape[0], self.dt, int(self.implicit_contact), X, SV, SM, SF],
             outputs=[joint_q_out, joint_qd_out],
             device=self.device,
             block_dim=self.block_dim or 256,
