@@ -60,7 +60,7 @@ from torchrl_shac.envs.fused import (
     spatial_inertia_at,
 )
 
-__all__ = ["RobotTables", "TableArticulatedSim"]
+__all__ = ["Robot", "RobotTables", "TableArticulatedSim"]
 
 # slots of the spatial-vector scratch ``SV[slot, body, k, world]`` (worlds last: a warp's threads
 # read and write neighbouring addresses)
@@ -160,20 +160,58 @@ class RobotTables:
             self.cpoint = np.zeros((1, 3), np.float32)
             self.cradius = np.zeros(1, np.float32)
 
-    def to_device(self, device) -> dict[str, wp.array]:
-        """The tables as Warp arrays on ``device``, keyed by the kernel's argument names."""
-        def arr(x, dtype):
-            return wp.array(x, dtype=dtype, device=device)
+    def to_device(self, device) -> Robot:
+        """The tables as a :class:`Robot` of Warp arrays on ``device``."""
+        r = Robot()
+        for name, dtype in (("parent", wp.int32), ("prismatic", wp.int32), ("qidx", wp.int32), ("didx", wp.int32),
+                            ("aidx", wp.int32), ("gear", wp.float32), ("X_p", wp.transform),
+                            ("X_c_inv", wp.transform), ("axis", wp.vec3), ("mass", wp.float32), ("com", wp.vec3),
+                            ("inertia", wp.mat33), ("jparam", wp.float32), ("cbody", wp.int32), ("cpoint", wp.vec3),
+                            ("cradius", wp.float32), ("real", wp.int32)):  # fmt: skip
+            setattr(r, name, wp.array(getattr(self, name), dtype=dtype, device=device))
+        r.root_arm = wp.array(self.root_armature[None], dtype=wp.spatial_matrix, device=device)
+        r.gravity = wp.vec3(*self.gravity)
+        r.floating = int(self.floating)
+        for name in ("origin_body", "nb", "nc", "nq", "nd", "na", "real_bodies"):
+            setattr(r, name, int(getattr(self, name)))
+        return r
 
-        return dict(
-            parent=arr(self.parent, wp.int32), prismatic=arr(self.prismatic, wp.int32),
-            qidx=arr(self.qidx, wp.int32), didx=arr(self.didx, wp.int32), aidx=arr(self.aidx, wp.int32),
-            gear=arr(self.gear, wp.float32), X_p=arr(self.X_p, wp.transform), X_c_inv=arr(self.X_c_inv, wp.transform),
-            axis=arr(self.axis, wp.vec3), mass=arr(self.mass, wp.float32), com=arr(self.com, wp.vec3),
-            inertia=arr(self.inertia, wp.mat33), jparam=wp.array(self.jparam, dtype=wp.float32, device=device),
-            cbody=arr(self.cbody, wp.int32), cpoint=arr(self.cpoint, wp.vec3), cradius=arr(self.cradius, wp.float32),
-            root_arm=arr(self.root_armature[None], wp.spatial_matrix), real=arr(self.real, wp.int32),
-        )  # fmt: skip
+
+# ---------------------------------------------------------------------------------------------
+# the robot on the device
+
+
+@wp.struct
+class Robot:
+    """The tables of :class:`RobotTables` on the device, as the kernels read them (no gradients)."""
+
+    parent: wp.array(dtype=wp.int32)
+    prismatic: wp.array(dtype=wp.int32)
+    qidx: wp.array(dtype=wp.int32)
+    didx: wp.array(dtype=wp.int32)
+    aidx: wp.array(dtype=wp.int32)
+    gear: wp.array(dtype=wp.float32)
+    X_p: wp.array(dtype=wp.transform)
+    X_c_inv: wp.array(dtype=wp.transform)
+    axis: wp.array(dtype=wp.vec3)
+    mass: wp.array(dtype=wp.float32)
+    com: wp.array(dtype=wp.vec3)
+    inertia: wp.array(dtype=wp.mat33)
+    jparam: wp.array2d(dtype=wp.float32)
+    cbody: wp.array(dtype=wp.int32)
+    cpoint: wp.array(dtype=wp.vec3)
+    cradius: wp.array(dtype=wp.float32)
+    root_arm: wp.array(dtype=wp.spatial_matrix)
+    real: wp.array(dtype=wp.int32)
+    gravity: wp.vec3
+    floating: int
+    origin_body: int
+    nb: int
+    nc: int
+    nq: int
+    nd: int
+    na: int
+    real_bodies: int
 
 
 # ---------------------------------------------------------------------------------------------
@@ -183,50 +221,47 @@ class RobotTables:
 
 @wp.func
 def _kinematics(
-    w: int, k: int, s: int, si: int, floating: int, nb: int, nq: int, nd: int,
-    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
-    didx: wp.array(dtype=wp.int32), X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform),
-    axis: wp.array(dtype=wp.vec3), com: wp.array(dtype=wp.vec3), origin_body: int,
+    r: Robot, w: int, k: int, s: int, si: int,
     q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
     q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
 ):  # fmt: skip
     """Poses, motion subspaces, twists and velocity-product accelerations of the bodies of world
     ``w`` at substep ``s`` (scratch slot ``k``), root to leaves; returns the solve frame's origin."""
-    X[k, nb, w] = wp.transform_identity()  # the world
-    SV[k, nb, _V, w] = wp.spatial_vector()
-    SV[k, nb, _AB, w] = wp.spatial_vector()
-    SV[k, nb, _ACC, w] = wp.spatial_vector()
-    first = floating  # a FREE root is body 0, set here; a world-attached root's dofs are bodies like the rest
-    if floating != 0:
+    X[k, r.nb, w] = wp.transform_identity()  # the world
+    SV[k, r.nb, _V, w] = wp.spatial_vector()
+    SV[k, r.nb, _AB, w] = wp.spatial_vector()
+    SV[k, r.nb, _ACC, w] = wp.spatial_vector()
+    first = r.floating  # a FREE root is body 0, set here; a world-attached root's dofs are bodies like the rest
+    if r.floating != 0:
         X[k, 0, w] = wp.transform(
-            wp.vec3(read_state(q_in, q_buf, s, si, w * nq + 0), read_state(q_in, q_buf, s, si, w * nq + 1),
-                    read_state(q_in, q_buf, s, si, w * nq + 2)),
-            wp.quat(read_state(q_in, q_buf, s, si, w * nq + 3), read_state(q_in, q_buf, s, si, w * nq + 4),
-                    read_state(q_in, q_buf, s, si, w * nq + 5), read_state(q_in, q_buf, s, si, w * nq + 6)),
+            wp.vec3(read_state(q_in, q_buf, s, si, w * r.nq + 0), read_state(q_in, q_buf, s, si, w * r.nq + 1),
+                    read_state(q_in, q_buf, s, si, w * r.nq + 2)),
+            wp.quat(read_state(q_in, q_buf, s, si, w * r.nq + 3), read_state(q_in, q_buf, s, si, w * r.nq + 4),
+                    read_state(q_in, q_buf, s, si, w * r.nq + 5), read_state(q_in, q_buf, s, si, w * r.nq + 6)),
         )  # fmt: skip
         SV[k, 0, _V, w] = wp.spatial_vector(
-            read_state(qd_in, qd_buf, s, si, w * nd + 0), read_state(qd_in, qd_buf, s, si, w * nd + 1),
-            read_state(qd_in, qd_buf, s, si, w * nd + 2), read_state(qd_in, qd_buf, s, si, w * nd + 3),
-            read_state(qd_in, qd_buf, s, si, w * nd + 4), read_state(qd_in, qd_buf, s, si, w * nd + 5),
+            read_state(qd_in, qd_buf, s, si, w * r.nd + 0), read_state(qd_in, qd_buf, s, si, w * r.nd + 1),
+            read_state(qd_in, qd_buf, s, si, w * r.nd + 2), read_state(qd_in, qd_buf, s, si, w * r.nd + 3),
+            read_state(qd_in, qd_buf, s, si, w * r.nd + 4), read_state(qd_in, qd_buf, s, si, w * r.nd + 5),
         )  # fmt: skip
         SV[k, 0, _AB, w] = wp.spatial_vector()
-    for b in range(first, nb):
-        qv = read_state(q_in, q_buf, s, si, w * nq + qidx[b])
-        pf = float(prismatic[b])
-        ax = axis[b]
-        Xj = wp.transform_multiply(X[k, parent[b], w], X_p[b])
+    for b in range(first, r.nb):
+        qv = read_state(q_in, q_buf, s, si, w * r.nq + r.qidx[b])
+        pf = float(r.prismatic[b])
+        ax = r.axis[b]
+        Xj = wp.transform_multiply(X[k, r.parent[b], w], r.X_p[b])
         Xq = wp.transform(ax * (qv * pf), wp.quat_from_axis_angle(ax, qv * (1.0 - pf)))
-        X[k, b, w] = wp.transform_multiply(wp.transform_multiply(Xj, Xq), X_c_inv[b])
-    o = wp.transform_point(X[k, origin_body, w], com[origin_body])
-    for b in range(first, nb):
-        p = parent[b]
-        qv = read_state(q_in, q_buf, s, si, w * nq + qidx[b])
-        qdv = read_state(qd_in, qd_buf, s, si, w * nd + didx[b])
-        pf = float(prismatic[b])
+        X[k, b, w] = wp.transform_multiply(wp.transform_multiply(Xj, Xq), r.X_c_inv[b])
+    o = wp.transform_point(X[k, r.origin_body, w], r.com[r.origin_body])
+    for b in range(first, r.nb):
+        p = r.parent[b]
+        qv = read_state(q_in, q_buf, s, si, w * r.nq + r.qidx[b])
+        qdv = read_state(qd_in, qd_buf, s, si, w * r.nd + r.didx[b])
+        pf = float(r.prismatic[b])
         rf = 1.0 - pf
-        ax = axis[b]
-        Xj = wp.transform_multiply(X[k, p, w], X_p[b])
+        ax = r.axis[b]
+        Xj = wp.transform_multiply(X[k, p, w], r.X_p[b])
         Rj = wp.transform_get_rotation(Xj)
         a = wp.quat_rotate(Rj, ax)
         ra = wp.transform_get_translation(Xj) + wp.quat_rotate(Rj, ax * (qv * pf)) - o
@@ -243,29 +278,20 @@ def _kinematics(
 
 @wp.func_replay(_kinematics)
 def _kinematics_replay(
-    w: int, k: int, s: int, si: int, floating: int, nb: int, nq: int, nd: int,
-    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
-    didx: wp.array(dtype=wp.int32), X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform),
-    axis: wp.array(dtype=wp.vec3), com: wp.array(dtype=wp.vec3), origin_body: int,
+    r: Robot, w: int, k: int, s: int, si: int,
     q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
     q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
 ):  # fmt: skip
     """What the backward pass replays of :func:`_kinematics`: its result only, from the poses the
     forward pass wrote (the passes themselves run once more, iteration by iteration, in its adjoint)."""
-    return wp.transform_point(X[k, origin_body, w], com[origin_body])
+    return wp.transform_point(X[k, r.origin_body, w], r.com[r.origin_body])
 
 
 @wp.func
 def _substep(
     w: int, s: int,
-    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
-    didx: wp.array(dtype=wp.int32), aidx: wp.array(dtype=wp.int32), gear: wp.array(dtype=wp.float32),
-    X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform), axis: wp.array(dtype=wp.vec3),
-    mass: wp.array(dtype=wp.float32), com: wp.array(dtype=wp.vec3), inertia: wp.array(dtype=wp.mat33),
-    jparam: wp.array2d(dtype=wp.float32), cbody: wp.array(dtype=wp.int32), cpoint: wp.array(dtype=wp.vec3),
-    cradius: wp.array(dtype=wp.float32), root_arm: wp.array(dtype=wp.spatial_matrix),
-    gravity: wp.vec3, floating: int, origin_body: int, nb: int, nc: int, nq: int, nd: int, na: int,
+    r: Robot,
     q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
     q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
     action: wp.array(dtype=wp.float32), action_strength: wp.array(dtype=wp.float32),
@@ -284,68 +310,67 @@ def _substep(
     mu = contact_mu[w]
     strength = action_strength[w]
     dt_imp = dt * float(implicit)
-    first = floating
+    first = r.floating
     si = (s + num_slots - 1) % num_slots
     so = s % num_slots
-    for b in range(nb + 1):  # the accumulators
+    for b in range(r.nb + 1):  # the accumulators
         SM[k, b, w] = wp.spatial_matrix()
         SV[k, b, _PA, w] = wp.spatial_vector()
-    o = _kinematics(w, k, s, si, floating, nb, nq, nd, parent, prismatic, qidx, didx, X_p, X_c_inv, axis, com,
-                    origin_body, q_in, qd_in, q_buf, qd_buf, X, SV)  # fmt: skip
+    o = _kinematics(r, w, k, s, si, q_in, qd_in, q_buf, qd_buf, X, SV)
     # rigid-body inertias and bias forces (gravity included)
-    for b in range(nb):
-        mb = mass[b]
+    for b in range(r.nb):
+        mb = r.mass[b]
         if mb > 0.0:
             Xb = X[k, b, w]
             R = wp.quat_to_matrix(wp.transform_get_rotation(Xb))
-            cm = wp.transform_point(Xb, com[b]) - o
-            Ib = spatial_inertia_at(mb, cm, R @ inertia[b] @ wp.transpose(R))
-            fg = gravity * mb
+            cm = wp.transform_point(Xb, r.com[b]) - o
+            Ib = spatial_inertia_at(mb, cm, R @ r.inertia[b] @ wp.transpose(R))
+            fg = r.gravity * mb
             vb = SV[k, b, _V, w]
             wp.atomic_add(SM, k, b, w, Ib)
             wp.atomic_add(SV, k, b, _PA, w, crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg)))
     # ground contact at every contact point
-    for i in range(nc):
-        cb = cbody[i]
-        fc, cc, rc = ground_contact(X[k, cb, w], cpoint[i], cradius[i], o, SV[k, cb, _V, w], SV[k, cb, _AB, w],
+    for i in range(r.nc):
+        cb = r.cbody[i]
+        fc, cc, rc = ground_contact(X[k, cb, w], r.cpoint[i], r.cradius[i], o, SV[k, cb, _V, w], SV[k, cb, _AB, w],
                                     ke, kd, kf, mu, dt_imp)  # fmt: skip
         wp.atomic_sub(SV, k, cb, _PA, w, fc)
         if implicit != 0:
             Bc, Dc = contact_inertia_blocks(cc, rc)
             wp.atomic_add(SM, k, cb, w, spatial_from_blocks(cc, Bc, Dc))
     # articulated-body inertias, leaves to root (children's parts added to the parent atomically)
-    for j in range(nb - first):
-        b = nb - 1 - j
-        d = didx[b]
-        qv = read_state(q_in, q_buf, s, si, w * nq + qidx[b])
-        qdv = read_state(qd_in, qd_buf, s, si, w * nd + d)
+    for j in range(r.nb - first):
+        b = r.nb - 1 - j
+        d = r.didx[b]
+        qv = read_state(q_in, q_buf, s, si, w * r.nq + r.qidx[b])
+        qdv = read_state(qd_in, qd_buf, s, si, w * r.nd + d)
         tau = joint_passive_force(
-            qv, qdv, jparam[b, _LOWER], jparam[b, _UPPER], jparam[b, _LKE], jparam[b, _LKD], jparam[b, _DAMP],
-            jparam[b, _STIFF], jparam[b, _REST],
-        ) + action[w * na + aidx[b]] * (gear[b] * strength)  # fmt: skip
+            qv, qdv, r.jparam[b, _LOWER], r.jparam[b, _UPPER], r.jparam[b, _LKE], r.jparam[b, _LKD], r.jparam[b, _DAMP],
+            r.jparam[b, _STIFF], r.jparam[b, _REST],
+        ) + action[w * r.na + r.aidx[b]] * (r.gear[b] * strength)  # fmt: skip
         IA = SM[k, b, w]
         pA = SV[k, b, _PA, w]
         Sb = SV[k, b, _S, w]
         Ub = IA @ Sb
         ub = tau - wp.dot(Sb, pA)
-        Dinv = 1.0 / (wp.dot(Sb, Ub) + jparam[b, _ARM] + dt_imp * jparam[b, _DAMP])
+        Dinv = 1.0 / (wp.dot(Sb, Ub) + r.jparam[b, _ARM] + dt_imp * r.jparam[b, _DAMP])
         Vb = Ub * Dinv
         Ia = IA - wp.outer(Ub, Vb)
         SV[k, b, _U, w] = Ub
         SF[k, b, _UU, w] = ub
         SF[k, b, _DINV, w] = Dinv
-        p = parent[b]
+        p = r.parent[b]
         wp.atomic_add(SM, k, p, w, Ia)
         wp.atomic_add(SV, k, p, _PA, w, pA + Ia @ SV[k, b, _C, w] + Vb * ub)
     # accelerations, root to leaves, and semi-implicit Euler of the joints
-    if floating != 0:
-        SV[k, 0, _ACC, w] = solve6(SM[k, 0, w] + root_arm[0], -SV[k, 0, _PA, w])
-    for b in range(first, nb):
-        ap = SV[k, parent[b], _ACC, w] + SV[k, b, _C, w]
+    if r.floating != 0:
+        SV[k, 0, _ACC, w] = solve6(SM[k, 0, w] + r.root_arm[0], -SV[k, 0, _PA, w])
+    for b in range(first, r.nb):
+        ap = SV[k, r.parent[b], _ACC, w] + SV[k, b, _C, w]
         qdd = SF[k, b, _DINV, w] * (SF[k, b, _UU, w] - wp.dot(SV[k, b, _U, w], ap))
         SV[k, b, _ACC, w] = ap + SV[k, b, _S, w] * qdd
-        iq = w * nq + qidx[b]
-        idd = w * nd + didx[b]
+        iq = w * r.nq + r.qidx[b]
+        idd = w * r.nd + r.didx[b]
         qdn = read_state(qd_in, qd_buf, s, si, idd) + qdd * dt
         qn = read_state(q_in, q_buf, s, si, iq) + qdn * dt
         if s < num_substeps - 1:
@@ -354,11 +379,11 @@ def _substep(
         else:
             q_out[iq] = qn
             qd_out[idd] = qdn
-    if floating != 0:
+    if r.floating != 0:
         # the FREE root at its COM (Newton's FREE joint)
         acc0 = SV[k, 0, _ACC, w]
-        iq = w * nq
-        idd = w * nd
+        iq = w * r.nq
+        idd = w * r.nd
         w0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 3), read_state(qd_in, qd_buf, s, si, idd + 4),
                      read_state(qd_in, qd_buf, s, si, idd + 5))  # fmt: skip
         vc0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 0), read_state(qd_in, qd_buf, s, si, idd + 1),
@@ -368,7 +393,7 @@ def _substep(
         w_new = w0 + wp.spatial_bottom(acc0) * dt
         vc_new = vc0 + (wp.spatial_top(acc0) + wp.cross(w0, vc0)) * dt
         r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))
-        x_new = o + vc_new * dt - wp.quat_rotate(r_new, com[0])
+        x_new = o + vc_new * dt - wp.quat_rotate(r_new, r.com[0])
         if s < num_substeps - 1:
             for i in range(3):
                 q_buf[so, iq + i] = x_new[i]
@@ -385,16 +410,10 @@ def _substep(
                 q_out[iq + 3 + i] = r_new[i]
 
 
-@wp.func_replay(_substep)
+@wp.func_replay(_substep)  # Warp wants the replay's signature to repeat the function's
 def _substep_replay(
     w: int, s: int,
-    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
-    didx: wp.array(dtype=wp.int32), aidx: wp.array(dtype=wp.int32), gear: wp.array(dtype=wp.float32),
-    X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform), axis: wp.array(dtype=wp.vec3),
-    mass: wp.array(dtype=wp.float32), com: wp.array(dtype=wp.vec3), inertia: wp.array(dtype=wp.mat33),
-    jparam: wp.array2d(dtype=wp.float32), cbody: wp.array(dtype=wp.int32), cpoint: wp.array(dtype=wp.vec3),
-    cradius: wp.array(dtype=wp.float32), root_arm: wp.array(dtype=wp.spatial_matrix),
-    gravity: wp.vec3, floating: int, origin_body: int, nb: int, nc: int, nq: int, nd: int, na: int,
+    r: Robot,
     q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
     q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
     action: wp.array(dtype=wp.float32), action_strength: wp.array(dtype=wp.float32),
@@ -408,22 +427,14 @@ def _substep_replay(
     """What the backward pass replays of a substep: all of it, refilling the scratch slot that the
     later substeps overwrote (the adjoint of each store then resets that entry's gradient)."""
     _substep(
-        w, s, parent, prismatic, qidx, didx, aidx, gear, X_p, X_c_inv, axis, mass, com, inertia, jparam, cbody,
-        cpoint, cradius, root_arm, gravity, floating, origin_body, nb, nc, nq, nd, na, q_in, qd_in, q_buf, qd_buf,
-        action, action_strength, contact_ke, contact_kd, contact_kf, contact_mu, num_substeps, num_slots, dt,
-        implicit, X, SV, SM, SF, q_out, qd_out,
+        w, s, r, q_in, qd_in, q_buf, qd_buf, action, action_strength, contact_ke, contact_kd, contact_kf,
+        contact_mu, num_substeps, num_slots, dt, implicit, X, SV, SM, SF, q_out, qd_out,
     )  # fmt: skip
 
 
 @wp.kernel
 def table_step_kernel(
-    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
-    didx: wp.array(dtype=wp.int32), aidx: wp.array(dtype=wp.int32), gear: wp.array(dtype=wp.float32),
-    X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform), axis: wp.array(dtype=wp.vec3),
-    mass: wp.array(dtype=wp.float32), com: wp.array(dtype=wp.vec3), inertia: wp.array(dtype=wp.mat33),
-    jparam: wp.array2d(dtype=wp.float32), cbody: wp.array(dtype=wp.int32), cpoint: wp.array(dtype=wp.vec3),
-    cradius: wp.array(dtype=wp.float32), root_arm: wp.array(dtype=wp.spatial_matrix),
-    gravity: wp.vec3, floating: int, origin_body: int, nb: int, nc: int, nq: int, nd: int, na: int,
+    r: Robot,
     q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
     q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
     action: wp.array(dtype=wp.float32), action_strength: wp.array(dtype=wp.float32),
@@ -438,21 +449,15 @@ def table_step_kernel(
     w = wp.tid()
     for s in range(num_substeps):
         _substep(
-            w, s, parent, prismatic, qidx, didx, aidx, gear, X_p, X_c_inv, axis, mass, com, inertia, jparam, cbody,
-            cpoint, cradius, root_arm, gravity, floating, origin_body, nb, nc, nq, nd, na, q_in, qd_in, q_buf, qd_buf,
-            action, action_strength, contact_ke, contact_kd, contact_kf, contact_mu, num_substeps, num_slots, dt,
-            implicit, X, SV, SM, SF, q_out, qd_out,
+            w, s, r, q_in, qd_in, q_buf, qd_buf, action, action_strength, contact_ke, contact_kd, contact_kf,
+            contact_mu, num_substeps, num_slots, dt, implicit, X, SV, SM, SF, q_out, qd_out,
         )  # fmt: skip
 
 
 @wp.kernel(enable_backward=False)
 def table_contact_wrench_kernel(
-    parent: wp.array(dtype=wp.int32), prismatic: wp.array(dtype=wp.int32), qidx: wp.array(dtype=wp.int32),
-    didx: wp.array(dtype=wp.int32), X_p: wp.array(dtype=wp.transform), X_c_inv: wp.array(dtype=wp.transform),
-    axis: wp.array(dtype=wp.vec3), com: wp.array(dtype=wp.vec3), real: wp.array(dtype=wp.int32),
-    cbody: wp.array(dtype=wp.int32), cpoint: wp.array(dtype=wp.vec3), cradius: wp.array(dtype=wp.float32),
-    floating: int, origin_body: int, nb: int, nc: int, nq: int, nd: int, real_bodies: int,
-    joint_q: wp.array(dtype=wp.float32), joint_qd: wp.array(dtype=wp.float32), q_buf: wp.array2d(dtype=wp.float32),
+    r: Robot, joint_q: wp.array(dtype=wp.float32), joint_qd: wp.array(dtype=wp.float32),
+    q_buf: wp.array2d(dtype=wp.float32),
     contact_ke: wp.array(dtype=wp.float32), contact_kd: wp.array(dtype=wp.float32),
     contact_kf: wp.array(dtype=wp.float32), contact_mu: wp.array(dtype=wp.float32),
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
@@ -460,16 +465,16 @@ def table_contact_wrench_kernel(
 ):  # fmt: skip
     """Ground-contact wrenches (force, torque about the body's COM) of a state, per real body."""
     w = wp.tid()
-    o = _kinematics(w, 0, 0, 0, floating, nb, nq, nd, parent, prismatic, qidx, didx, X_p, X_c_inv, axis, com,
-                    origin_body, joint_q, joint_qd, q_buf, q_buf, X, SV)  # fmt: skip
-    for i in range(nc):
-        cb = cbody[i]
+    o = _kinematics(r, w, 0, 0, 0, joint_q, joint_qd, q_buf, q_buf, X, SV)
+    for i in range(r.nc):
+        cb = r.cbody[i]
         Xb = X[0, cb, w]
-        fc, cc, rc = ground_contact(Xb, cpoint[i], cradius[i], o, SV[0, cb, _V, w], SV[0, cb, _AB, w],
+        fc, cc, rc = ground_contact(Xb, r.cpoint[i], r.cradius[i], o, SV[0, cb, _V, w], SV[0, cb, _AB, w],
                                     contact_ke[w], contact_kd[w], contact_kf[w], contact_mu[w], 0.0)  # fmt: skip
-        cm = wp.transform_point(Xb, com[cb]) - o
+        cm = wp.transform_point(Xb, r.com[cb]) - o
         f = wp.spatial_top(fc)
-        wp.atomic_add(wrench, w * real_bodies + real[cb], wp.spatial_vector(f, wp.spatial_bottom(fc) - wp.cross(cm, f)))
+        torque = wp.spatial_bottom(fc) - wp.cross(cm, f)
+        wp.atomic_add(wrench, w * r.real_bodies + r.real[cb], wp.spatial_vector(f, torque))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -525,10 +530,7 @@ class TableArticulatedSim(ArticulationSolver):
         super().__init__(template, **kwargs)
         self.block_dim = block_dim
         self.tables = RobotTables(template, kwargs["gear"], self.act_offset)
-        self._tab = self.tables.to_device(self.device)
-        t = self.tables
-        self._consts = dict(floating=int(t.floating), origin_body=t.origin_body, nb=t.nb, nc=t.nc, nq=t.nq,
-                            nd=t.nd)  # fmt: skip
+        self._robot = self.tables.to_device(self.device)
         self._scratch: dict[tuple[str, bool], object] = {}
 
     # scratch ----------------------------------------------------------------------------------
@@ -584,16 +586,12 @@ class TableArticulatedSim(ArticulationSolver):
     ) -> None:
         """One control step (see :meth:`ArticulationSolver.simulate`), one kernel launch."""
         qb, qdb, X, SV, SM, SF = self._buffers(record)
-        t, c = self._tab, self._consts
         wp.launch(
             table_step_kernel,
             dim=self.num_envs,
-            inputs=[t["parent"], t["prismatic"], t["qidx"], t["didx"], t["aidx"], t["gear"], t["X_p"], t["X_c_inv"],
-                    t["axis"], t["mass"], t["com"], t["inertia"], t["jparam"], t["cbody"], t["cpoint"], t["cradius"],
-                    t["root_arm"], wp.vec3(*self.tables.gravity), c["floating"], c["origin_body"], c["nb"], c["nc"],
-                    c["nq"], c["nd"], self.act_dim, joint_q, joint_qd, qb, qdb, action, params["action_strength"],
-                    params["contact_ke"], params["contact_kd"], params["contact_kf"], params["contact_mu"],
-                    self.substeps, qb.shape[0], self.dt, int(self.implicit_contact), X, SV, SM, SF],
+            inputs=[self._robot, joint_q, joint_qd, qb, qdb, action, params["action_strength"], params["contact_ke"],
+                    params["contact_kd"], params["contact_kf"], params["contact_mu"], self.substeps, qb.shape[0],
+                    self.dt, int(self.implicit_contact), X, SV, SM, SF],
             outputs=[joint_q_out, joint_qd_out],
             device=self.device,
             block_dim=self.block_dim or 256,
@@ -602,17 +600,14 @@ class TableArticulatedSim(ArticulationSolver):
     def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
         """Ground-contact wrenches ``[num_envs * bodies]`` (force, torque about the body COM; world
         frame) of a state: the forces of the next substep. Forward only (diagnostics)."""
-        t, c = self._tab, self._consts
         X, SV, _, _ = self._scratch_arrays(1, False)
         f = wp.zeros(self.num_envs * self.bodies_per_world, dtype=wp.spatial_vector, device=self.device)
         dummy = wp.zeros((1, 1), dtype=wp.float32, device=self.device)
         wp.launch(
             table_contact_wrench_kernel,
             dim=self.num_envs,
-            inputs=[t["parent"], t["prismatic"], t["qidx"], t["didx"], t["X_p"], t["X_c_inv"], t["axis"], t["com"],
-                    t["real"], t["cbody"], t["cpoint"], t["cradius"], c["floating"], c["origin_body"], c["nb"],
-                    c["nc"], c["nq"], c["nd"], self.bodies_per_world, joint_q, joint_qd, dummy, params["contact_ke"],
-                    params["contact_kd"], params["contact_kf"], params["contact_mu"], X, SV],
+            inputs=[self._robot, joint_q, joint_qd, dummy, params["contact_ke"], params["contact_kd"],
+                    params["contact_kf"], params["contact_mu"], X, SV],
             outputs=[f],
             device=self.device,
         )  # fmt: skip
