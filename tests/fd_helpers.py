@@ -22,6 +22,16 @@ def make_test_env(name: str, num_envs: int = 2, **kw):
     return make_env(name, num_envs=num_envs, device="cpu", **kw)
 
 
+def contact_forces_in_the_ground(name: str, solvers: tuple[str, str], num_envs: int = 3, drop: float = 0.3):
+    """Per-body ground wrenches ``env.contact_forces`` of one robot on two solvers, from the same
+    reset state with the root lowered by ``drop`` (feet into the ground)."""
+    a, b = (make_test_env(name, num_envs=num_envs, solver=s) for s in solvers)
+    td = a.reset()
+    state, params = td["state"].clone(), td["params"]
+    state["joint_q"][:, 2] -= drop
+    return a.contact_forces(state, params), b.contact_forces(state, params)
+
+
 def rollout_return(env, td0, actions, state=None, params=None):
     """Summed reward of an open-loop rollout (no resets) from ``td0``; ``actions`` is ``[T, n, a]``."""
     x = td0.clone(False).exclude("next")

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
-from fd_helpers import make_test_env
+from fd_helpers import contact_forces_in_the_ground, make_test_env
 from torchrl.envs.utils import step_mdp
 
 from torchrl_shac.envs import make_env
@@ -102,12 +102,7 @@ def test_env_step_close_to_newton_env(name):
 
 
 def test_contact_wrenches_match_newton():
-    fused = make_test_env("ant", num_envs=3, solver="fused")
-    newton_env = make_test_env("ant", num_envs=3, solver="newton")
-    td = fused.reset()
-    state, params = td["state"].clone(), td["params"]
-    state["joint_q"][:, 2] -= 0.3  # feet into the ground
-    fa, fb = fused.contact_forces(state, params), newton_env.contact_forces(state, params)
+    fa, fb = contact_forces_in_the_ground("ant", ("fused", "newton"))
     assert fa.shape == fb.shape == (3, 9, 6)
     assert fa[..., 2].sum() > 0  # the ground pushes up
     assert torch.allclose(fa, fb, atol=1e-2 * float(fb.abs().max()))

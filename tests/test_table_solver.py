@@ -12,7 +12,7 @@ import copy
 import numpy as np
 import pytest
 import torch
-from fd_helpers import make_test_env, rollout_return
+from fd_helpers import contact_forces_in_the_ground, make_test_env, rollout_return
 from test_fused_solver import _run
 
 from torchrl_shac.envs import make_env
@@ -84,12 +84,7 @@ def test_recording_does_not_change_the_step():
 
 
 def test_contact_wrenches_match_fused():
-    fused = make_test_env("humanoid", num_envs=3, solver="fused")
-    table = make_test_env("humanoid", num_envs=3, solver="table")
-    td = fused.reset()
-    state, params = td["state"].clone(), td["params"]
-    state["joint_q"][:, 2] -= 0.3  # feet into the ground
-    fa, fb = fused.contact_forces(state, params), table.contact_forces(state, params)
+    fa, fb = contact_forces_in_the_ground("humanoid", ("fused", "table"))
     assert fa.shape == fb.shape == (3, 13, 6)
     assert fa[..., 2].sum() > 0  # the ground pushes up
     assert torch.allclose(fa, fb, atol=1e-4 * float(fa.abs().max()))
