@@ -10,7 +10,10 @@ solver unrolls every body, joint and contact point into straight-line code, 235 
 1.6 MB (Humanoid) of machine code per substep, far more than a GPU's instruction caches, and its
 Nsight Compute profile shows it waiting mostly on instruction fetch (docs/solvers.md,
 *Profile*). Here each pass is one loop whose body is the code of one joint, so the kernel's code
-is the same few kilobytes whatever the robot, and it compiles once for every robot.
+is the same whatever the robot (79 KB forward and 256 KB backward for a whole control step on
+sm_90), and it compiles once for every robot. On a CPU it is 3-4x faster than the fused solver
+(the envs' CPU default); on an H100 it is slower, its passes making dependent round trips
+through global memory (docs/solvers.md, *The table-driven solver*).
 
 **One dof per body.** A joint with ``k`` dofs (the FREE root excepted) becomes a chain of ``k``
 single-dof *virtual bodies*: massless links for the first ``k - 1`` dofs, the real body last.
@@ -531,7 +534,7 @@ class TableArticulatedSim(ArticulationSolver):
         self.block_dim = block_dim
         self.tables = RobotTables(template, kwargs["gear"], self.act_offset)
         self._robot = self.tables.to_device(self.device)
-        self._scratch: dict[tuple[str, bool], object] = {}
+        self._scratch: dict[str, object] = {}
 
     # scratch ----------------------------------------------------------------------------------
 
