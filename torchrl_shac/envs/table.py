@@ -10,7 +10,7 @@ solver unrolls every body, joint and contact point into straight-line code, 235 
 1.6 MB (Humanoid) of machine code per substep, far more than a GPU's instruction caches, and its
 Nsight Compute profile shows it waiting mostly on instruction fetch (docs/solvers.md,
 *Profile*). Here each pass is one loop whose body is the code of one joint, so the kernel's code
-is the same whatever the robot (79 KB forward and 256 KB backward for a whole control step on
+is the same whatever the robot (80 KB forward and 305 KB backward for a whole control step on
 sm_90), and it compiles once for every robot. On a CPU it is 3-4x faster than the fused solver
 (the envs' CPU default); on an H100 it is slower, its passes making dependent round trips
 through global memory (docs/solvers.md, *The table-driven solver*).
