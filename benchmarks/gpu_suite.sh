@@ -52,6 +52,8 @@ case "$what" in
           # its GPU tests, its kernel times per CUDA block size (a launch parameter: no extra compile), and
           # Nsight Compute on its Ant kernel (the sections of the session-16 profile of the fused kernel)
     timeout 200 python -m pytest -q -m gpu tests -p no:cacheprovider -k "cuda_matches_cpu or table" 2>&1 | tail -3
+    timeout 120 python benchmarks/solver_agreement.py --envs ant humanoid --solvers fused table --device cuda:0 \
+      2>&1 | grep "^{" | tee "$OUT/solver_agreement.jsonl"
     timeout 150 python benchmarks/env_throughput.py --envs ant humanoid --solvers table --num-envs 64 \
       --block-dims 0 8 32 --raw-only --kernel-times --repeats 3 --device cuda:0 --out "$OUT/tp_table_blocks.json" \
       2>&1 | grep "^| "

@@ -31,6 +31,14 @@ def test_env_throughput(tmp_path):
     assert raw[0]["block_dim"] == 32 and "torchrl_fwd" not in raw[0]
 
 
+def test_solver_agreement():
+    (row,) = _load("solver_agreement").main(["--envs", "hopper", "--solvers", "fused", "table", "--num-envs", "2",
+                                             "--steps", "2"])
+    assert row["env"] == "hopper" and row["solvers"] == ["fused", "table"]
+    assert row["q"] < 1e-5 and row["qd"] < 1e-4  # the same model: float32 rounding
+    assert set(row["grads"]) >= {"action", "joint_q0", "contact_ke"} and max(row["grads"].values()) < 1e-3
+
+
 def test_shac_epoch_time(tmp_path, capsys):
     script = _load("shac_epoch_time")
     with pytest.raises(SystemExit):  # LookSAM ascends every 5th update: another count mis-weights it
