@@ -123,6 +123,8 @@ def test_bad_input_is_refused():
     template.joint_axis[d] = (1.0, 0.0, 0.0)
     with pytest.raises(NotImplementedError, match="orthonormal axes"):
         RobotTables(template, env.gear, env.sim.act_offset)
+    with pytest.raises(ValueError, match="gear is empty"):
+        TableArticulatedSim(env.sim.template, num_envs=1, device="cpu", substeps=1, frame_dt=0.01, gear=())
 
 
 def test_backward_after_other_steps_overwrote_the_scratch():

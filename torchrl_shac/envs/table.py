@@ -530,6 +530,8 @@ class TableArticulatedSim(ArticulationSolver):
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
         if block_dim is not None and (not is_int(block_dim) or not 1 <= block_dim <= 1024):
             raise ValueError(f"block_dim must be None or an int in [1, 1024], got {block_dim!r}.")
+        if not len(kwargs.get("gear", ())):
+            raise ValueError("gear is empty: solver='table' needs at least one actuated dof (or use solver='fused').")
         super().__init__(template, **kwargs)
         self.block_dim = block_dim
         self.tables = RobotTables(template, kwargs["gear"], self.act_offset)
