@@ -753,6 +753,34 @@ def kernel_module(source: str, *, cpu: bool, block_dim: int | None = None, fast_
     return _load_generated(source, tag, options)
 
 
+def check_block_dim(block_dim: int | None) -> None:
+    """The ``block_dim`` option of the one-thread-per-world solvers (fused, table): ``None`` or
+    an int in ``[1, 1024]``."""
+    if block_dim is not None and (not is_int(block_dim) or not 1 <= block_dim <= 1024):
+        raise ValueError(f"block_dim must be None or an int in [1, 1024], got {block_dim!r}.")
+
+
+def substep_buffers(sim: ArticulationSolver, record: bool) -> tuple[wp.array, wp.array]:
+    """The substep states between a control step's input and output, as the control-step kernels
+    read them (:func:`read_state`): ``substeps - 1`` fresh slots (with zeroed gradients) while
+    recording, so that the tape's backward is exact, else two slots reused (ping-pong; kept on
+    ``sim``)."""
+    n = sim.num_envs
+    if record:
+        slots = max(sim.substeps - 1, 1)
+        nq, nd = slots * n * sim.coords_per_world, slots * n * sim.dofs_per_world
+        dev = wp.device_to_torch(sim.device)
+        data = torch.empty(nq + nd, dtype=torch.float32, device=dev)
+        grad = torch.zeros(nq + nd, dtype=torch.float32, device=dev)
+        return (warp_view(data[:nq].view(slots, -1), grad[:nq].view(slots, -1)),
+                warp_view(data[nq:].view(slots, -1), grad[nq:].view(slots, -1)))  # fmt: skip
+    pair = getattr(sim, "_ping_pong", None)
+    if pair is None:
+        pair = sim._ping_pong = (wp.zeros((2, n * sim.coords_per_world), dtype=wp.float32, device=sim.device),
+                                 wp.zeros((2, n * sim.dofs_per_world), dtype=wp.float32, device=sim.device))
+    return pair
+
+
 class FusedArticulatedSim(ArticulationSolver):
     """``num_envs`` copies of one robot, one fused Warp kernel per control step.
 
@@ -780,8 +808,7 @@ class FusedArticulatedSim(ArticulationSolver):
 
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, fast_math: bool = False,
                  **kwargs) -> None:
-        if block_dim is not None and (not is_int(block_dim) or not 1 <= block_dim <= 1024):
-            raise ValueError(f"block_dim must be None or an int in [1, 1024], got {block_dim!r}.")
+        check_block_dim(block_dim)
         if not isinstance(fast_math, bool):
             raise ValueError(f"fast_math must be True or False, got {fast_math!r}.")
         super().__init__(template, **kwargs)
@@ -791,7 +818,6 @@ class FusedArticulatedSim(ArticulationSolver):
         self.source = generate_kernel_source(template, gear=gear, act_offset=act_offset, implicit=self.implicit_contact)
         self._module = kernel_module(self.source, cpu=self.device.is_cpu, block_dim=block_dim, fast_math=fast_math)
         self._kernel = self._module.control_step_kernel
-        self._scratch: dict[str, wp.array] = {}
 
     def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
         """Ground-contact wrenches ``[num_envs * bodies]`` (force, torque about the body COM;
@@ -806,23 +832,6 @@ class FusedArticulatedSim(ArticulationSolver):
             device=self.device,
         )  # fmt: skip
         return f
-
-    def _buffers(self, record: bool) -> tuple[wp.array, wp.array]:
-        """The substep states between the control step's input and output: ``substeps - 1``
-        fresh slots (with zeroed gradients) while recording, else two reused slots (ping-pong)."""
-        n = self.num_envs
-        if record:
-            slots = max(self.substeps - 1, 1)
-            nq, nd = slots * n * self.coords_per_world, slots * n * self.dofs_per_world
-            dev = wp.device_to_torch(self.device)
-            data = torch.empty(nq + nd, dtype=torch.float32, device=dev)
-            grad = torch.zeros(nq + nd, dtype=torch.float32, device=dev)
-            return (warp_view(data[:nq].view(slots, -1), grad[:nq].view(slots, -1)),
-                    warp_view(data[nq:].view(slots, -1), grad[nq:].view(slots, -1)))  # fmt: skip
-        if "q" not in self._scratch:
-            self._scratch["q"] = wp.zeros((2, n * self.coords_per_world), dtype=wp.float32, device=self.device)
-            self._scratch["qd"] = wp.zeros((2, n * self.dofs_per_world), dtype=wp.float32, device=self.device)
-        return self._scratch["q"], self._scratch["qd"]
 
     def simulate(
         self,
@@ -839,7 +848,7 @@ class FusedArticulatedSim(ArticulationSolver):
         world-major, Newton's public convention), one kernel launch. With ``record`` (under a
         ``wp.Tape``) the substep states go to fresh buffers so that the tape's backward pass is
         exact."""
-        qb, qdb = self._buffers(record)
+        qb, qdb = substep_buffers(self, record)
         wp.launch(
             self._kernel,
             dim=self.num_envs,

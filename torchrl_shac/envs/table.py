@@ -47,11 +47,11 @@ import numpy as np
 import torch
 import warp as wp
 
-from torchrl_shac._validation import is_int
 from torchrl_shac.envs._bridge import warp_view
 from torchrl_shac.envs.articulation import ArticulationSolver
 from torchrl_shac.envs.fused import (
     _Model,
+    check_block_dim,
     contact_inertia_blocks,
     crf,
     crm,
@@ -61,6 +61,7 @@ from torchrl_shac.envs.fused import (
     solve6,
     spatial_from_blocks,
     spatial_inertia_at,
+    substep_buffers,
 )
 
 __all__ = ["Robot", "RobotTables", "TableArticulatedSim"]
@@ -528,15 +529,16 @@ class TableArticulatedSim(ArticulationSolver):
     options: tuple[str, ...] = ("block_dim",)
 
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
-        if block_dim is not None and (not is_int(block_dim) or not 1 <= block_dim <= 1024):
-            raise ValueError(f"block_dim must be None or an int in [1, 1024], got {block_dim!r}.")
+        check_block_dim(block_dim)
         if not len(kwargs.get("gear", ())):
             raise ValueError("gear is empty: solver='table' needs at least one actuated dof (or use solver='fused').")
         super().__init__(template, **kwargs)
         self.block_dim = block_dim
         self.tables = RobotTables(template, kwargs["gear"], self.act_offset)
         self._robot = self.tables.to_device(self.device)
-        self._scratch: dict[str, object] = {}
+        #: ``X, SV, SM, SF``: the one scratch slot (with gradients), shared by every step and by
+        #: :meth:`contact_wrenches`: the backward refills it (module docstring)
+        self._shared_scratch = self._scratch_arrays(1, True)
 
     # scratch ----------------------------------------------------------------------------------
 
@@ -556,26 +558,6 @@ class TableArticulatedSim(ArticulationSolver):
             off += size
         return tuple(out)
 
-    def _buffers(self, record: bool) -> tuple[wp.array, ...]:
-        """The substep states between the control step's input and output (``substeps - 1``
-        fresh slots with zeroed gradients while recording, else two reused slots) and the one
-        scratch slot (with gradients), shared by every step: the backward refills it."""
-        n = self.num_envs
-        if "s" not in self._scratch:
-            self._scratch["s"] = self._scratch_arrays(1, True)
-        if record:
-            slots = max(self.substeps - 1, 1)
-            nq, nd = slots * n * self.coords_per_world, slots * n * self.dofs_per_world
-            dev = wp.device_to_torch(self.device)
-            data = torch.empty(nq + nd, dtype=torch.float32, device=dev)
-            grad = torch.zeros(nq + nd, dtype=torch.float32, device=dev)
-            return (warp_view(data[:nq].view(slots, -1), grad[:nq].view(slots, -1)),
-                    warp_view(data[nq:].view(slots, -1), grad[nq:].view(slots, -1)), *self._scratch["s"])  # fmt: skip
-        if "q" not in self._scratch:
-            self._scratch["q"] = wp.zeros((2, n * self.coords_per_world), dtype=wp.float32, device=self.device)
-            self._scratch["qd"] = wp.zeros((2, n * self.dofs_per_world), dtype=wp.float32, device=self.device)
-        return self._scratch["q"], self._scratch["qd"], *self._scratch["s"]
-
     # the contract -----------------------------------------------------------------------------
 
     def simulate(
@@ -590,7 +572,8 @@ class TableArticulatedSim(ArticulationSolver):
         record: bool,
     ) -> None:
         """One control step (see :meth:`ArticulationSolver.simulate`), one kernel launch."""
-        qb, qdb, X, SV, SM, SF = self._buffers(record)
+        qb, qdb = substep_buffers(self, record)
+        X, SV, SM, SF = self._shared_scratch
         wp.launch(
             table_step_kernel,
             dim=self.num_envs,
@@ -605,7 +588,7 @@ class TableArticulatedSim(ArticulationSolver):
     def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
         """Ground-contact wrenches ``[num_envs * bodies]`` (force, torque about the body COM; world
         frame) of a state: the forces of the next substep. Forward only (diagnostics)."""
-        X, SV, _, _ = self._scratch_arrays(1, False)
+        X, SV, _, _ = self._shared_scratch
         f = wp.zeros(self.num_envs * self.bodies_per_world, dtype=wp.spatial_vector, device=self.device)
         dummy = wp.zeros((1, 1), dtype=wp.float32, device=self.device)
         wp.launch(
