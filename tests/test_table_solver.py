@@ -146,3 +146,23 @@ def test_backward_after_other_steps_overwrote_the_scratch():
         grads.append(actions.grad)
     assert grads[0].abs().sum() > 0
     assert torch.equal(grads[0], grads[1])
+
+
+def test_both_scratch_layouts_give_the_same_gradients(monkeypatch):
+    """The scratch is laid out world-major on the CPU and entry-major on CUDA (strides only; the
+    kernel's indexing is the same): the CUDA layout, forced here on the CPU, changes no bit."""
+    import torchrl_shac.envs.table as table
+
+    typed = table._typed
+    grads = []
+    for world_major in (True, False):
+        def layout(data, grad, dtype, shape, _, wm=world_major):
+            return typed(data, grad, dtype, shape, wm)
+
+        monkeypatch.setattr(table, "_typed", layout)
+        env = make_test_env("humanoid", num_envs=3, solver="table")
+        actions = torch.rand(3, 3, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+        actions.requires_grad_(True)
+        rollout_return(env, env.reset(), actions).backward()
+        grads.append(actions.grad)
+    assert grads[0].abs().sum() > 0 and torch.equal(grads[0], grads[1])

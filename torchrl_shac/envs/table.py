@@ -66,11 +66,11 @@ from torchrl_shac.envs.fused import (
 
 __all__ = ["Robot", "RobotTables", "TableArticulatedSim"]
 
-# slots of the spatial-vector scratch ``SV[slot, body, k, world]`` (worlds last: a warp's threads
+# slots of the spatial-vector scratch ``SV[body, k, world]`` (worlds last: a warp's threads
 # read and write neighbouring addresses)
 _S, _V, _C, _AB, _U, _ACC, _PA = 0, 1, 2, 3, 4, 5, 6
 _NSV = 7
-# slots of the float scratch ``SF[slot, body, k, world]``
+# slots of the float scratch ``SF[body, k, world]``
 _UU, _DINV = 0, 1
 _NSF = 2
 # columns of the joint-constant table ``jparam[body, k]``
@@ -225,39 +225,39 @@ class Robot:
 
 @wp.func
 def _kinematics(
-    r: Robot, w: int, k: int, s: int, si: int,
+    r: Robot, w: int, s: int, si: int,
     q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
     q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
-    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    X: wp.array2d(dtype=wp.transform), SV: wp.array3d(dtype=wp.spatial_vector),
 ):  # fmt: skip
     """Poses, motion subspaces, twists and velocity-product accelerations of the bodies of world
-    ``w`` at substep ``s`` (scratch slot ``k``), root to leaves; returns the solve frame's origin."""
-    X[k, r.nb, w] = wp.transform_identity()  # the world
-    SV[k, r.nb, _V, w] = wp.spatial_vector()
-    SV[k, r.nb, _AB, w] = wp.spatial_vector()
-    SV[k, r.nb, _ACC, w] = wp.spatial_vector()
+    ``w`` at substep ``s``, root to leaves; returns the solve frame's origin."""
+    X[r.nb, w] = wp.transform_identity()  # the world
+    SV[r.nb, _V, w] = wp.spatial_vector()
+    SV[r.nb, _AB, w] = wp.spatial_vector()
+    SV[r.nb, _ACC, w] = wp.spatial_vector()
     first = r.floating  # a FREE root is body 0, set here; a world-attached root's dofs are bodies like the rest
     if r.floating != 0:
-        X[k, 0, w] = wp.transform(
+        X[0, w] = wp.transform(
             wp.vec3(read_state(q_in, q_buf, s, si, w * r.nq + 0), read_state(q_in, q_buf, s, si, w * r.nq + 1),
                     read_state(q_in, q_buf, s, si, w * r.nq + 2)),
             wp.quat(read_state(q_in, q_buf, s, si, w * r.nq + 3), read_state(q_in, q_buf, s, si, w * r.nq + 4),
                     read_state(q_in, q_buf, s, si, w * r.nq + 5), read_state(q_in, q_buf, s, si, w * r.nq + 6)),
         )  # fmt: skip
-        SV[k, 0, _V, w] = wp.spatial_vector(
+        SV[0, _V, w] = wp.spatial_vector(
             read_state(qd_in, qd_buf, s, si, w * r.nd + 0), read_state(qd_in, qd_buf, s, si, w * r.nd + 1),
             read_state(qd_in, qd_buf, s, si, w * r.nd + 2), read_state(qd_in, qd_buf, s, si, w * r.nd + 3),
             read_state(qd_in, qd_buf, s, si, w * r.nd + 4), read_state(qd_in, qd_buf, s, si, w * r.nd + 5),
         )  # fmt: skip
-        SV[k, 0, _AB, w] = wp.spatial_vector()
+        SV[0, _AB, w] = wp.spatial_vector()
     for b in range(first, r.nb):
         qv = read_state(q_in, q_buf, s, si, w * r.nq + r.qidx[b])
         pf = float(r.prismatic[b])
         ax = r.axis[b]
-        Xj = wp.transform_multiply(X[k, r.parent[b], w], r.X_p[b])
+        Xj = wp.transform_multiply(X[r.parent[b], w], r.X_p[b])
         Xq = wp.transform(ax * (qv * pf), wp.quat_from_axis_angle(ax, qv * (1.0 - pf)))
-        X[k, b, w] = wp.transform_multiply(wp.transform_multiply(Xj, Xq), r.X_c_inv[b])
-    o = wp.transform_point(X[k, r.origin_body, w], r.com[r.origin_body])
+        X[b, w] = wp.transform_multiply(wp.transform_multiply(Xj, Xq), r.X_c_inv[b])
+    o = wp.transform_point(X[r.origin_body, w], r.com[r.origin_body])
     for b in range(first, r.nb):
         p = r.parent[b]
         qv = read_state(q_in, q_buf, s, si, w * r.nq + r.qidx[b])
@@ -265,31 +265,31 @@ def _kinematics(
         pf = float(r.prismatic[b])
         rf = 1.0 - pf
         ax = r.axis[b]
-        Xj = wp.transform_multiply(X[k, p, w], r.X_p[b])
+        Xj = wp.transform_multiply(X[p, w], r.X_p[b])
         Rj = wp.transform_get_rotation(Xj)
         a = wp.quat_rotate(Rj, ax)
         ra = wp.transform_get_translation(Xj) + wp.quat_rotate(Rj, ax * (qv * pf)) - o
         Sb = wp.spatial_vector(wp.cross(ra, a) * rf + a * pf, a * rf)
         vj = Sb * qdv
-        vb = SV[k, p, _V, w] + vj
+        vb = SV[p, _V, w] + vj
         cb = crm(vb, vj)
-        SV[k, b, _S, w] = Sb
-        SV[k, b, _V, w] = vb
-        SV[k, b, _C, w] = cb
-        SV[k, b, _AB, w] = SV[k, p, _AB, w] + cb
+        SV[b, _S, w] = Sb
+        SV[b, _V, w] = vb
+        SV[b, _C, w] = cb
+        SV[b, _AB, w] = SV[p, _AB, w] + cb
     return o
 
 
 @wp.func_replay(_kinematics)
 def _kinematics_replay(
-    r: Robot, w: int, k: int, s: int, si: int,
+    r: Robot, w: int, s: int, si: int,
     q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
     q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
-    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    X: wp.array2d(dtype=wp.transform), SV: wp.array3d(dtype=wp.spatial_vector),
 ):  # fmt: skip
     """What the backward pass replays of :func:`_kinematics`: its result only, from the poses the
     forward pass wrote (the passes themselves run once more, iteration by iteration, in its adjoint)."""
-    return wp.transform_point(X[k, r.origin_body, w], r.com[r.origin_body])
+    return wp.transform_point(X[r.origin_body, w], r.com[r.origin_body])
 
 
 @wp.func
@@ -302,12 +302,11 @@ def _substep(
     contact_ke: wp.array(dtype=wp.float32), contact_kd: wp.array(dtype=wp.float32),
     contact_kf: wp.array(dtype=wp.float32), contact_mu: wp.array(dtype=wp.float32),
     num_substeps: int, num_slots: int, dt: float, implicit: int,
-    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
-    SM: wp.array3d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32),
+    X: wp.array2d(dtype=wp.transform), SV: wp.array3d(dtype=wp.spatial_vector),
+    SM: wp.array2d(dtype=wp.spatial_matrix), SF: wp.array3d(dtype=wp.float32),
     q_out: wp.array(dtype=wp.float32), qd_out: wp.array(dtype=wp.float32),
 ):  # fmt: skip
     """Substep ``s`` of world ``w``: the passes of the module docstring, in the one scratch slot."""
-    k = 0
     ke = contact_ke[w]
     kd = contact_kd[w]
     kf = contact_kf[w]
@@ -318,30 +317,30 @@ def _substep(
     si = (s + num_slots - 1) % num_slots
     so = s % num_slots
     for b in range(r.nb + 1):  # the accumulators
-        SM[k, b, w] = wp.spatial_matrix()
-        SV[k, b, _PA, w] = wp.spatial_vector()
-    o = _kinematics(r, w, k, s, si, q_in, qd_in, q_buf, qd_buf, X, SV)
+        SM[b, w] = wp.spatial_matrix()
+        SV[b, _PA, w] = wp.spatial_vector()
+    o = _kinematics(r, w, s, si, q_in, qd_in, q_buf, qd_buf, X, SV)
     # rigid-body inertias and bias forces (gravity included)
     for b in range(r.nb):
         mb = r.mass[b]
         if mb > 0.0:
-            Xb = X[k, b, w]
+            Xb = X[b, w]
             R = wp.quat_to_matrix(wp.transform_get_rotation(Xb))
             cm = wp.transform_point(Xb, r.com[b]) - o
             Ib = spatial_inertia_at(mb, cm, R @ r.inertia[b] @ wp.transpose(R))
             fg = r.gravity * mb
-            vb = SV[k, b, _V, w]
-            wp.atomic_add(SM, k, b, w, Ib)
-            wp.atomic_add(SV, k, b, _PA, w, crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg)))
+            vb = SV[b, _V, w]
+            wp.atomic_add(SM, b, w, Ib)
+            wp.atomic_add(SV, b, _PA, w, crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg)))
     # ground contact at every contact point
     for i in range(r.nc):
         cb = r.cbody[i]
-        fc, cc, rc = ground_contact(X[k, cb, w], r.cpoint[i], r.cradius[i], o, SV[k, cb, _V, w], SV[k, cb, _AB, w],
+        fc, cc, rc = ground_contact(X[cb, w], r.cpoint[i], r.cradius[i], o, SV[cb, _V, w], SV[cb, _AB, w],
                                     ke, kd, kf, mu, dt_imp)  # fmt: skip
-        wp.atomic_sub(SV, k, cb, _PA, w, fc)
+        wp.atomic_sub(SV, cb, _PA, w, fc)
         if implicit != 0:
             Bc, Dc = contact_inertia_blocks(cc, rc)
-            wp.atomic_add(SM, k, cb, w, spatial_from_blocks(cc, Bc, Dc))
+            wp.atomic_add(SM, cb, w, spatial_from_blocks(cc, Bc, Dc))
     # articulated-body inertias, leaves to root (children's parts added to the parent atomically)
     for j in range(r.nb - first):
         b = r.nb - 1 - j
@@ -352,27 +351,27 @@ def _substep(
             qv, qdv, r.jparam[b, _LOWER], r.jparam[b, _UPPER], r.jparam[b, _LKE], r.jparam[b, _LKD], r.jparam[b, _DAMP],
             r.jparam[b, _STIFF], r.jparam[b, _REST],
         ) + action[w * r.na + r.aidx[b]] * (r.gear[b] * strength)  # fmt: skip
-        IA = SM[k, b, w]
-        pA = SV[k, b, _PA, w]
-        Sb = SV[k, b, _S, w]
+        IA = SM[b, w]
+        pA = SV[b, _PA, w]
+        Sb = SV[b, _S, w]
         Ub = IA @ Sb
         ub = tau - wp.dot(Sb, pA)
         Dinv = 1.0 / (wp.dot(Sb, Ub) + r.jparam[b, _ARM] + dt_imp * r.jparam[b, _DAMP])
         Vb = Ub * Dinv
         Ia = IA - wp.outer(Ub, Vb)
-        SV[k, b, _U, w] = Ub
-        SF[k, b, _UU, w] = ub
-        SF[k, b, _DINV, w] = Dinv
+        SV[b, _U, w] = Ub
+        SF[b, _UU, w] = ub
+        SF[b, _DINV, w] = Dinv
         p = r.parent[b]
-        wp.atomic_add(SM, k, p, w, Ia)
-        wp.atomic_add(SV, k, p, _PA, w, pA + Ia @ SV[k, b, _C, w] + Vb * ub)
+        wp.atomic_add(SM, p, w, Ia)
+        wp.atomic_add(SV, p, _PA, w, pA + Ia @ SV[b, _C, w] + Vb * ub)
     # accelerations, root to leaves, and semi-implicit Euler of the joints
     if r.floating != 0:
-        SV[k, 0, _ACC, w] = solve6(SM[k, 0, w] + r.root_arm[0], -SV[k, 0, _PA, w])
+        SV[0, _ACC, w] = solve6(SM[0, w] + r.root_arm[0], -SV[0, _PA, w])
     for b in range(first, r.nb):
-        ap = SV[k, r.parent[b], _ACC, w] + SV[k, b, _C, w]
-        qdd = SF[k, b, _DINV, w] * (SF[k, b, _UU, w] - wp.dot(SV[k, b, _U, w], ap))
-        SV[k, b, _ACC, w] = ap + SV[k, b, _S, w] * qdd
+        ap = SV[r.parent[b], _ACC, w] + SV[b, _C, w]
+        qdd = SF[b, _DINV, w] * (SF[b, _UU, w] - wp.dot(SV[b, _U, w], ap))
+        SV[b, _ACC, w] = ap + SV[b, _S, w] * qdd
         iq = w * r.nq + r.qidx[b]
         idd = w * r.nd + r.didx[b]
         qdn = read_state(qd_in, qd_buf, s, si, idd) + qdd * dt
@@ -385,7 +384,7 @@ def _substep(
             qd_out[idd] = qdn
     if r.floating != 0:
         # the FREE root at its COM (Newton's FREE joint)
-        acc0 = SV[k, 0, _ACC, w]
+        acc0 = SV[0, _ACC, w]
         iq = w * r.nq
         idd = w * r.nd
         w0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 3), read_state(qd_in, qd_buf, s, si, idd + 4),
@@ -424,8 +423,8 @@ def _substep_replay(
     contact_ke: wp.array(dtype=wp.float32), contact_kd: wp.array(dtype=wp.float32),
     contact_kf: wp.array(dtype=wp.float32), contact_mu: wp.array(dtype=wp.float32),
     num_substeps: int, num_slots: int, dt: float, implicit: int,
-    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
-    SM: wp.array3d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32),
+    X: wp.array2d(dtype=wp.transform), SV: wp.array3d(dtype=wp.spatial_vector),
+    SM: wp.array2d(dtype=wp.spatial_matrix), SF: wp.array3d(dtype=wp.float32),
     q_out: wp.array(dtype=wp.float32), qd_out: wp.array(dtype=wp.float32),
 ):  # fmt: skip
     """What the backward pass replays of a substep: all of it, refilling the scratch slot that the
@@ -445,8 +444,8 @@ def table_step_kernel(
     contact_ke: wp.array(dtype=wp.float32), contact_kd: wp.array(dtype=wp.float32),
     contact_kf: wp.array(dtype=wp.float32), contact_mu: wp.array(dtype=wp.float32),
     num_substeps: int, num_slots: int, dt: float, implicit: int,
-    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
-    SM: wp.array3d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32),
+    X: wp.array2d(dtype=wp.transform), SV: wp.array3d(dtype=wp.spatial_vector),
+    SM: wp.array2d(dtype=wp.spatial_matrix), SF: wp.array3d(dtype=wp.float32),
     q_out: wp.array(dtype=wp.float32), qd_out: wp.array(dtype=wp.float32),
 ):  # fmt: skip
     """One control step of world ``wp.tid()``: ``num_substeps`` substeps (:func:`_substep`)."""
@@ -464,16 +463,16 @@ def table_contact_wrench_kernel(
     q_buf: wp.array2d(dtype=wp.float32),
     contact_ke: wp.array(dtype=wp.float32), contact_kd: wp.array(dtype=wp.float32),
     contact_kf: wp.array(dtype=wp.float32), contact_mu: wp.array(dtype=wp.float32),
-    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    X: wp.array2d(dtype=wp.transform), SV: wp.array3d(dtype=wp.spatial_vector),
     wrench: wp.array(dtype=wp.spatial_vector),
 ):  # fmt: skip
     """Ground-contact wrenches (force, torque about the body's COM) of a state, per real body."""
     w = wp.tid()
-    o = _kinematics(r, w, 0, 0, 0, joint_q, joint_qd, q_buf, q_buf, X, SV)
+    o = _kinematics(r, w, 0, 0, joint_q, joint_qd, q_buf, q_buf, X, SV)
     for i in range(r.nc):
         cb = r.cbody[i]
-        Xb = X[0, cb, w]
-        fc, cc, rc = ground_contact(Xb, r.cpoint[i], r.cradius[i], o, SV[0, cb, _V, w], SV[0, cb, _AB, w],
+        Xb = X[cb, w]
+        fc, cc, rc = ground_contact(Xb, r.cpoint[i], r.cradius[i], o, SV[cb, _V, w], SV[cb, _AB, w],
                                     contact_ke[w], contact_kd[w], contact_kf[w], contact_mu[w], 0.0)  # fmt: skip
         cm = wp.transform_point(Xb, r.com[cb]) - o
         f = wp.spatial_top(fc)
@@ -484,31 +483,23 @@ def table_contact_wrench_kernel(
 # ---------------------------------------------------------------------------------------------
 
 
-def _typed(data: torch.Tensor, grad: torch.Tensor | None, dtype, shape: tuple[int, ...], world_major: bool
-           ) -> wp.array:
-    """A Warp array of ``dtype`` and ``shape`` (worlds last) over the float32 tensor ``data`` (and
-    ``grad``). ``world_major`` lays the memory out with each world's entries together (as one CPU
+def _typed(data: torch.Tensor, grad: torch.Tensor, dtype, shape: tuple[int, ...], world_major: bool) -> wp.array:
+    """A Warp array of ``dtype`` and ``shape`` (worlds last) over the float32 tensor ``data``, with
+    ``grad`` as its gradient. ``world_major`` lays the memory out with each world's entries together (as one CPU
     thread walks them) instead of with the worlds of an entry together (as a GPU warp reads them);
     the kernel's indexing is the same."""
     base = warp_view(data, grad)
     size = wp.types.type_size_in_bytes(dtype)
-    if world_major:  # physical order (slot, world, rest...)
-        rest = shape[1:-1]
+    strides = None
+    if world_major:  # physical order (world, rest...): C order within a world's block
         inner = [size]
-        for d in reversed(rest[1:]):
+        for d in reversed(shape[1:-1]):
             inner.insert(0, inner[0] * d)
-        per_world = inner[0] * rest[0]
-        strides = (per_world * shape[-1], *inner, per_world)
-    else:
-        strides = None
-    arrays = []
-    for ptr in (base.ptr, None if base.grad is None else base.grad.ptr):
-        arrays.append(None if ptr is None else wp.array(ptr=ptr, dtype=dtype, shape=shape, strides=strides,
-                                                        device=base.device, copy=False))  # fmt: skip
-    a, g = arrays
-    if g is not None:
-        a.grad = g
-        a.requires_grad = True
+        strides = (*inner, inner[0] * shape[0])
+    a, g = (wp.array(ptr=ptr, dtype=dtype, shape=shape, strides=strides, device=base.device, copy=False)
+            for ptr in (base.ptr, base.grad.ptr))  # fmt: skip
+    a.grad = g
+    a.requires_grad = True
     a._keep = base
     return a
 
@@ -538,23 +529,22 @@ class TableArticulatedSim(ArticulationSolver):
         self._robot = self.tables.to_device(self.device)
         #: ``X, SV, SM, SF``: the one scratch slot (with gradients), shared by every step and by
         #: :meth:`contact_wrenches`: the backward refills it (module docstring)
-        self._shared_scratch = self._scratch_arrays(1, True)
+        self._shared_scratch = self._scratch_arrays()
 
     # scratch ----------------------------------------------------------------------------------
 
-    def _scratch_arrays(self, slots: int, grad: bool) -> tuple[wp.array, ...]:
-        """``X, SV, SM, SF`` with ``slots`` slots, zeroed (with zeroed gradients if ``grad``)."""
+    def _scratch_arrays(self) -> tuple[wp.array, ...]:
+        """``X, SV, SM, SF`` (the world's row included), zeroed, with zeroed gradients."""
         n, b1 = self.num_envs, self.tables.nb + 1
-        shapes = [(wp.transform, (slots, b1, n), 7), (wp.spatial_vector, (slots, b1, _NSV, n), 6),
-                  (wp.spatial_matrix, (slots, b1, n), 36), (wp.float32, (slots, b1, _NSF, n), 1)]  # fmt: skip
+        shapes = [(wp.transform, (b1, n), 7), (wp.spatial_vector, (b1, _NSV, n), 6),
+                  (wp.spatial_matrix, (b1, n), 36), (wp.float32, (b1, _NSF, n), 1)]  # fmt: skip
         sizes = [int(np.prod(s)) * c for _, s, c in shapes]
         dev = wp.device_to_torch(self.device)
         data = torch.zeros(sum(sizes), dtype=torch.float32, device=dev)
-        grad = torch.zeros(sum(sizes), dtype=torch.float32, device=dev) if grad else None
+        grad = torch.zeros(sum(sizes), dtype=torch.float32, device=dev)
         out, off = [], 0
         for (dtype, shape, _), size in zip(shapes, sizes, strict=True):
-            out.append(_typed(data[off:off + size], None if grad is None else grad[off:off + size], dtype, shape,
-                              self.device.is_cpu))
+            out.append(_typed(data[off:off + size], grad[off:off + size], dtype, shape, self.device.is_cpu))
             off += size
         return tuple(out)
 
