@@ -82,11 +82,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     from torchrl_shac.envs.fused import kernel_module
 
     rows = []
-    for name in args.envs:
-        env = make_env(name, num_envs=1, seed=0, solver="fused")
+    # the table solver's module is one for every robot: compiled once, its rows labelled "all"
+    for name in ["all"] if args.solver == "table" else args.envs:
         if args.solver == "table":
             import torchrl_shac.envs.table as module
         else:
+            env = make_env(name, num_envs=1, seed=0, solver="fused")
             module = kernel_module(env.sim.source, cpu=False, fast_math=args.fast_math)
         t0 = time.perf_counter()
         wp.compile_aot_module(module, arch=args.arch, use_ptx=True, module_dir=None)
