@@ -12,8 +12,9 @@ Nsight Compute profile shows it waiting mostly on instruction fetch (docs/solver
 *Profile*). Here each pass is one loop whose body is the code of one joint, so the kernel's code
 is the same whatever the robot (80 KB forward and 305 KB backward for a whole control step on
 sm_90), and it compiles once for every robot. On a CPU it is 3-4x faster than the fused solver
-(the envs' CPU default); on an H100 it is slower, its passes making dependent round trips
-through global memory (docs/solvers.md, *The table-driven solver*).
+(the envs' CPU default); on an H100 it is slower, and what bounds it there is not yet profiled
+(moving its scratch into shared memory made it slower still; docs/solvers.md, *The table-driven
+solver*).
 
 **One dof per body.** A joint with ``k`` dofs (the FREE root excepted) becomes a chain of ``k``
 single-dof *virtual bodies*: massless links for the first ``k - 1`` dofs, the real body last.
