@@ -27,6 +27,7 @@ from torchrl_shac.envs._bridge import to_warp, warp_view
 from torchrl_shac.envs.articulation import ArticulatedSim, ArticulationSolver
 from torchrl_shac.envs.base import WarpEnv, resolve_device
 from torchrl_shac.envs.fused import FusedArticulatedSim
+from torchrl_shac.envs.levels import LevelArticulatedSim
 from torchrl_shac.envs.table import TableArticulatedSim
 
 #: ``solver=`` choices: the fused one-kernel-per-step ABA solver, or Newton's Featherstone kernels
@@ -34,6 +35,7 @@ SOLVER_CLASSES: dict[str, type[ArticulationSolver]] = {
     "fused": FusedArticulatedSim,
     "newton": ArticulatedSim,
     "table": TableArticulatedSim,
+    "levels": LevelArticulatedSim,
 }
 SOLVERS = tuple(SOLVER_CLASSES)
 

@@ -1,0 +1,627 @@
+"""A level-parallel, differentiable articulated-body solver: a thread per body, a launch per tree level.
+
+:class:`LevelArticulatedSim` integrates the model of the table-driven solver
+(:mod:`torchrl_shac.envs.table`: the same :class:`~torchrl_shac.envs.table.RobotTables`, the
+articulated-body algorithm in world-aligned coordinates about the root's centre of mass, dflex's
+penalty contact, semi-implicit Euler) with the work of one world **spread over threads**: one
+thread per (body, world), and one launch per tree level and pass. The one-thread-per-world
+kernels are a long dependent chain per world (64 worlds are two warps of a GPU with 132
+multiprocessors); here a launch runs the bodies of one level of every world at once, and the
+chain is as long as the tree is deep. What it costs instead is launches: on a GPU, a short
+launch replayed from a CUDA graph costs a few microseconds (``benchmarks/graph_node_latency.py``),
+so this solver is meant for CUDA graphs (the SHAC trainer's window graph); eagerly, the host's
+launch cost dominates.
+
+**The passes of a substep.** Bodies are grouped by *level*: level 0 is the *root group* (the FREE
+root, or the virtual bodies of a world-attached root's dofs up to the real root body), level
+``k`` the bodies ``k`` joints below it. Per substep:
+
+1. **Up** (one launch per *height* 1, 2, ... below the root group, leaves to root): a body adds
+   its children's articulated inertias and bias forces to its own (rigid inertia, bias force and
+   contact terms) and forms its ``U = I^A S``, ``D^-1`` and ``u``, and the parts its parent gets.
+   The children's parts are read from their rows, not added atomically, so the result does not
+   depend on the order in which threads run (it is deterministic).
+2. **Root** (one launch, a thread per world): the root group's articulated inertias, its solve
+   (a 6x6 solve for a FREE root), its accelerations and semi-implicit Euler update, and its
+   kinematics, inertias and contacts for the next substep.
+3. **Down** (one launch per level 1, 2, ...): a body's joint acceleration from its parent's
+   spatial acceleration, the semi-implicit Euler update of its dof, then its kinematics (pose,
+   motion subspace, twist, velocity-product acceleration) for the next substep, its rigid
+   inertia, bias force and contacts, and, for a leaf, its up pass of the next substep.
+
+So a substep is ``(heights - 1) + 1 + (levels - 1)`` launches (Ant: 4; Humanoid: 18), and a
+control step adds one launch per level for the first substep's kinematics.
+
+**Differentiation.** Every launch is recorded on the env's ``wp.Tape``. While recording, each
+substep's intermediates have a row of their own (a fresh ``[substeps, ...]`` set per control
+step), so that no launch overwrites what an earlier launch's adjoint reads; without recording
+two rows alternate. Inside a thread, no local crosses a dynamic loop (the table solver's rule:
+the contact points and the root group's chain are loops over array rows, with atomic adds only
+into the thread's own rows), and the children's sums are unrolled loops. Gradients reach the
+action, the incoming state and the per-world parameters.
+"""
+
+from __future__ import annotations
+
+import newton
+import numpy as np
+import torch
+import warp as wp
+
+from torchrl_shac.envs.articulation import ArticulationSolver
+from torchrl_shac.envs.fused import (
+    check_block_dim,
+    contact_inertia_blocks,
+    crf,
+    crm,
+    ground_contact,
+    joint_passive_force,
+    read_state,
+    solve6,
+    spatial_from_blocks,
+    spatial_inertia_at,
+    substep_buffers,
+)
+from torchrl_shac.envs.table import (
+    _ARM,
+    _DAMP,
+    _LKD,
+    _LKE,
+    _LOWER,
+    _REST,
+    _STIFF,
+    _UPPER,
+    Robot,
+    RobotTables,
+    TableArticulatedSim,
+    _typed,
+)
+
+__all__ = ["LevelArticulatedSim", "LevelTables"]
+
+#: most children a body may have (the children's sums are unrolled to this many)
+MAX_CHILDREN = wp.constant(4)
+
+# slots of the spatial-vector rows ``SV[set, slot, body, world]``
+_S, _V, _C, _AB, _U, _ACC, _PA, _PC = range(8)
+_NSV = 8
+# slots of the spatial-matrix rows ``SM[set, slot, body, world]``: own (rigid + contact) and the parent's part
+_IA, _IC = 0, 1
+_NSM = 2
+# slots of the float rows ``SF[set, slot, body, world]``
+_UU, _DINV = 0, 1
+_NSF = 2
+
+
+class LevelTables:
+    """The level structure of a :class:`~torchrl_shac.envs.table.RobotTables` robot (host arrays).
+
+    Attributes:
+        level: per virtual body, 0 for the root group (the virtual bodies ``0..origin_body``),
+            else the number of joints below it.
+        height: per virtual body, 0 for a leaf, else one more than its highest child.
+        children: ``[nb, MAX_CHILDREN]`` child indices, padded with ``nb`` (the world row, whose
+            parts are zero).
+        down: the bodies of level ``k`` (``k >= 1``) for each down launch, as ``(offset, count)``
+            into ``order``.
+        up: the non-leaf bodies of height ``h`` outside the root group, for each up launch.
+    """
+
+    def __init__(self, t: RobotTables) -> None:
+        nb = t.nb
+        parent = t.parent
+        self.nb = nb
+        root = set(range(t.origin_body + 1))
+        for b in range(1, t.origin_body + 1):
+            if parent[b] != b - 1:
+                raise NotImplementedError(f"virtual body {b}: the root group must be a chain for solver='levels'")
+        children = [[c for c in range(nb) if parent[c] == b] for b in range(nb)]
+        most = max(len(c) for c in children)
+        if most > MAX_CHILDREN:
+            raise NotImplementedError(
+                f"a body has {most} children; solver='levels' supports at most {MAX_CHILDREN} (use solver='table')"
+            )
+        self.children = np.full((nb, MAX_CHILDREN), nb, dtype=np.int32)
+        for b, cs in enumerate(children):
+            self.children[b, : len(cs)] = cs
+        level = np.zeros(nb, dtype=np.int32)
+        for b in range(nb):
+            if b not in root:
+                level[b] = level[parent[b]] + 1
+        height = np.zeros(nb, dtype=np.int32)
+        for b in reversed(range(nb)):  # parents come before their children
+            if children[b]:
+                height[b] = 1 + max(height[c] for c in children[b])
+        self.level, self.height = level, height
+        self.leaf = np.array([int(not children[b]) for b in range(nb)], dtype=np.int32)
+        order: list[int] = []
+        self.down: list[tuple[int, int]] = []
+        for k in range(1, int(level.max()) + 1):
+            bodies = [b for b in range(nb) if level[b] == k]
+            self.down.append((len(order), len(bodies)))
+            order += bodies
+        self.up: list[tuple[int, int]] = []
+        for h in range(1, int(height.max()) + 1):
+            bodies = [b for b in range(nb) if height[b] == h and b not in root]
+            if bodies:
+                self.up.append((len(order), len(bodies)))
+                order += bodies
+        self.order = np.array(order or [0], dtype=np.int32)
+        # the contact points sorted by body: body b's are c_order[c_start[b]:c_start[b + 1]]
+        nc = t.nc
+        cb = t.cbody[:nc]
+        self.c_order = np.argsort(cb, kind="stable").astype(np.int32) if nc else np.zeros(1, np.int32)
+        counts = np.bincount(cb, minlength=nb) if nc else np.zeros(nb, dtype=np.int64)
+        self.c_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+
+
+@wp.struct
+class Levels:
+    """:class:`LevelTables` on the device, with the contact tables in body order."""
+
+    children: wp.array2d(dtype=wp.int32)
+    leaf: wp.array(dtype=wp.int32)
+    order: wp.array(dtype=wp.int32)
+    c_start: wp.array(dtype=wp.int32)
+    cpoint: wp.array(dtype=wp.vec3)
+    cradius: wp.array(dtype=wp.float32)
+
+
+@wp.struct
+class Step:
+    """What every launch of one control step reads: the robot, the state buffers, the action and
+    the per-world parameters (the arrays carry their gradients)."""
+
+    q_in: wp.array(dtype=wp.float32)
+    qd_in: wp.array(dtype=wp.float32)
+    q_buf: wp.array2d(dtype=wp.float32)
+    qd_buf: wp.array2d(dtype=wp.float32)
+    q_out: wp.array(dtype=wp.float32)
+    qd_out: wp.array(dtype=wp.float32)
+    action: wp.array(dtype=wp.float32)
+    strength: wp.array(dtype=wp.float32)
+    ke: wp.array(dtype=wp.float32)
+    kd: wp.array(dtype=wp.float32)
+    kf: wp.array(dtype=wp.float32)
+    mu: wp.array(dtype=wp.float32)
+    num_substeps: int
+    num_slots: int
+    dt: float
+    implicit: int
+
+
+# ---------------------------------------------------------------------------------------------
+# per-body functions (rows of set ``t``: X[t, body, world], SV[t, slot, body, world], ...)
+
+
+@wp.func
+def _state(x_in: wp.array(dtype=wp.float32), x_buf: wp.array2d(dtype=wp.float32), st: Step, s: int, i: int):
+    """Entry ``i`` of the state substep ``s`` starts from."""
+    return read_state(x_in, x_buf, s, (s + st.num_slots - 1) % st.num_slots, i)
+
+
+@wp.func
+def _write_state(st: Step, s: int, iq: int, qn: float, idd: int, qdn: float):
+    """Store one dof's coordinate and rate after substep ``s``."""
+    if s < st.num_substeps - 1:
+        so = s % st.num_slots
+        st.q_buf[so, iq] = qn
+        st.qd_buf[so, idd] = qdn
+    else:
+        st.q_out[iq] = qn
+        st.qd_out[idd] = qdn
+
+
+@wp.func
+def _joint_pose(r: Robot, b: int, w: int, t: int, qv: float, X: wp.array3d(dtype=wp.transform)):
+    """Pose of (one-dof) body ``b`` in set ``t`` from its parent's."""
+    pf = float(r.prismatic[b])
+    ax = r.axis[b]
+    Xj = wp.transform_multiply(X[t, r.parent[b], w], r.X_p[b])
+    Xq = wp.transform(ax * (qv * pf), wp.quat_from_axis_angle(ax, qv * (1.0 - pf)))
+    X[t, b, w] = wp.transform_multiply(wp.transform_multiply(Xj, Xq), r.X_c_inv[b])
+
+
+@wp.func
+def _joint_motion(
+    r: Robot, b: int, w: int, t: int, o: wp.vec3, qv: float, qdv: float,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+):  # fmt: skip
+    """Motion subspace, twist, velocity-product acceleration and acceleration at ``qdd = 0`` of
+    (one-dof) body ``b`` in set ``t``, from its parent's rows (about the origin ``o``)."""
+    p = r.parent[b]
+    pf = float(r.prismatic[b])
+    rf = 1.0 - pf
+    ax = r.axis[b]
+    Xj = wp.transform_multiply(X[t, p, w], r.X_p[b])
+    Rj = wp.transform_get_rotation(Xj)
+    a = wp.quat_rotate(Rj, ax)
+    ra = wp.transform_get_translation(Xj) + wp.quat_rotate(Rj, ax * (qv * pf)) - o
+    Sb = wp.spatial_vector(wp.cross(ra, a) * rf + a * pf, a * rf)
+    vj = Sb * qdv
+    vb = SV[t, _V, p, w] + vj
+    cb = crm(vb, vj)
+    SV[t, _S, b, w] = Sb
+    SV[t, _V, b, w] = vb
+    SV[t, _C, b, w] = cb
+    SV[t, _AB, b, w] = SV[t, _AB, p, w] + cb
+
+
+@wp.func
+def _body_forces(
+    r: Robot, lv: Levels, st: Step, b: int, w: int, t: int, o: wp.vec3,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    SM: wp.array4d(dtype=wp.spatial_matrix),
+):  # fmt: skip
+    """Body ``b``'s own rows in set ``t``: its rigid inertia and bias force (gravity included),
+    then its contact points' wrenches and implicit terms added (atomically, by this thread only)."""
+    Ib = wp.spatial_matrix()
+    pb = wp.spatial_vector()
+    mb = r.mass[b]
+    if mb > 0.0:
+        Xb = X[t, b, w]
+        R = wp.quat_to_matrix(wp.transform_get_rotation(Xb))
+        cm = wp.transform_point(Xb, r.com[b]) - o
+        Ib = spatial_inertia_at(mb, cm, R @ r.inertia[b] @ wp.transpose(R))
+        fg = r.gravity * mb
+        vb = SV[t, _V, b, w]
+        pb = crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg))
+    SM[t, _IA, b, w] = Ib
+    SV[t, _PA, b, w] = pb
+    dt_imp = st.dt * float(st.implicit)
+    for i in range(lv.c_start[b], lv.c_start[b + 1]):
+        fc, cc, rc = ground_contact(X[t, b, w], lv.cpoint[i], lv.cradius[i], o, SV[t, _V, b, w], SV[t, _AB, b, w],
+                                    st.ke[w], st.kd[w], st.kf[w], st.mu[w], dt_imp)  # fmt: skip
+        wp.atomic_sub(SV, t, _PA, b, w, fc)
+        if st.implicit != 0:
+            Bc, Dc = contact_inertia_blocks(cc, rc)
+            wp.atomic_add(SM, t, _IA, b, w, spatial_from_blocks(cc, Bc, Dc))
+
+
+@wp.func
+def _articulated(
+    r: Robot, lv: Levels, b: int, w: int, t: int,
+    SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
+):  # fmt: skip
+    """Body ``b``'s articulated inertia and bias force in set ``t``: its own rows plus its
+    children's parts (unrolled; padding rows are zero)."""
+    IA = SM[t, _IA, b, w]
+    pA = SV[t, _PA, b, w]
+    for k in range(MAX_CHILDREN):
+        c = lv.children[b, k]
+        IA = IA + SM[t, _IC, c, w]
+        pA = pA + SV[t, _PC, c, w]
+    return IA, pA
+
+
+@wp.func
+def _joint_up(
+    r: Robot, lv: Levels, st: Step, b: int, w: int, t: int, qv: float, qdv: float,
+    SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
+    SF: wp.array4d(dtype=wp.float32),
+):  # fmt: skip
+    """The up pass of (one-dof) body ``b`` in set ``t``: ``U``, ``u``, ``D^-1`` and its parent's parts."""
+    IA, pA = _articulated(r, lv, b, w, t, SV, SM)
+    dt_imp = st.dt * float(st.implicit)
+    tau = joint_passive_force(
+        qv, qdv, r.jparam[b, _LOWER], r.jparam[b, _UPPER], r.jparam[b, _LKE], r.jparam[b, _LKD], r.jparam[b, _DAMP],
+        r.jparam[b, _STIFF], r.jparam[b, _REST],
+    ) + st.action[w * r.na + r.aidx[b]] * (r.gear[b] * st.strength[w])  # fmt: skip
+    Sb = SV[t, _S, b, w]
+    Ub = IA @ Sb
+    ub = tau - wp.dot(Sb, pA)
+    Dinv = 1.0 / (wp.dot(Sb, Ub) + r.jparam[b, _ARM] + dt_imp * r.jparam[b, _DAMP])
+    Vb = Ub * Dinv
+    Ia = IA - wp.outer(Ub, Vb)
+    SV[t, _U, b, w] = Ub
+    SF[t, _UU, b, w] = ub
+    SF[t, _DINV, b, w] = Dinv
+    SM[t, _IC, b, w] = Ia
+    SV[t, _PC, b, w] = pA + Ia @ SV[t, _C, b, w] + Vb * ub
+
+
+@wp.func
+def _joint_down(
+    r: Robot, st: Step, b: int, w: int, t: int, s: int,
+    SV: wp.array4d(dtype=wp.spatial_vector), SF: wp.array4d(dtype=wp.float32),
+):  # fmt: skip
+    """Body ``b``'s joint acceleration and spatial acceleration in set ``t``, and the semi-implicit
+    Euler update of its dof after substep ``s``; returns the new ``(q, qd)``."""
+    ap = SV[t, _ACC, r.parent[b], w] + SV[t, _C, b, w]
+    qdd = SF[t, _DINV, b, w] * (SF[t, _UU, b, w] - wp.dot(SV[t, _U, b, w], ap))
+    SV[t, _ACC, b, w] = ap + SV[t, _S, b, w] * qdd
+    iq = w * r.nq + r.qidx[b]
+    idd = w * r.nd + r.didx[b]
+    qdn = _state(st.qd_in, st.qd_buf, st, s, idd) + qdd * st.dt
+    qn = _state(st.q_in, st.q_buf, st, s, iq) + qdn * st.dt
+    _write_state(st, s, iq, qn, idd, qdn)
+    return qn, qdn
+
+
+@wp.func
+def _world_rows(
+    r: Robot, w: int, t: int,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    SM: wp.array4d(dtype=wp.spatial_matrix),
+):  # fmt: skip
+    """The world's row of set ``t`` (identity pose, at rest, no parts): the parent of a
+    world-attached root and the padding of the children's sums."""
+    nb = r.nb
+    X[t, nb, w] = wp.transform_identity()
+    SV[t, _V, nb, w] = wp.spatial_vector()
+    SV[t, _AB, nb, w] = wp.spatial_vector()
+    SV[t, _ACC, nb, w] = wp.spatial_vector()
+    SV[t, _PC, nb, w] = wp.spatial_vector()
+    SM[t, _IC, nb, w] = wp.spatial_matrix()
+
+
+@wp.func
+def _root_frames(
+    r: Robot, lv: Levels, st: Step, w: int, t: int, s: int,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    SM: wp.array4d(dtype=wp.spatial_matrix), O: wp.array2d(dtype=wp.vec3),
+):  # fmt: skip
+    """The root group's kinematics, inertias and contacts in set ``t``, from the state substep
+    ``s`` starts from, and the solve frame's origin ``O[t, w]`` (the real root body's COM)."""
+    _world_rows(r, w, t, X, SV, SM)
+    if r.floating != 0:
+        iq = w * r.nq
+        idd = w * r.nd
+        X[t, 0, w] = wp.transform(
+            wp.vec3(_state(st.q_in, st.q_buf, st, s, iq + 0), _state(st.q_in, st.q_buf, st, s, iq + 1),
+                    _state(st.q_in, st.q_buf, st, s, iq + 2)),
+            wp.quat(_state(st.q_in, st.q_buf, st, s, iq + 3), _state(st.q_in, st.q_buf, st, s, iq + 4),
+                    _state(st.q_in, st.q_buf, st, s, iq + 5), _state(st.q_in, st.q_buf, st, s, iq + 6)),
+        )  # fmt: skip
+        SV[t, _V, 0, w] = wp.spatial_vector(
+            _state(st.qd_in, st.qd_buf, st, s, idd + 0), _state(st.qd_in, st.qd_buf, st, s, idd + 1),
+            _state(st.qd_in, st.qd_buf, st, s, idd + 2), _state(st.qd_in, st.qd_buf, st, s, idd + 3),
+            _state(st.qd_in, st.qd_buf, st, s, idd + 4), _state(st.qd_in, st.qd_buf, st, s, idd + 5),
+        )  # fmt: skip
+        SV[t, _AB, 0, w] = wp.spatial_vector()
+        SV[t, _C, 0, w] = wp.spatial_vector()
+    else:
+        # the chain's poses first (the origin is the last one's COM), then its twists
+        for b in range(r.origin_body + 1):
+            _joint_pose(r, b, w, t, _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b]), X)
+    o = wp.transform_point(X[t, r.origin_body, w], r.com[r.origin_body])
+    O[t, w] = o
+    if r.floating == 0:
+        for b in range(r.origin_body + 1):
+            qv = _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b])
+            qdv = _state(st.qd_in, st.qd_buf, st, s, w * r.nd + r.didx[b])
+            _joint_motion(r, b, w, t, o, qv, qdv, X, SV)
+    for b in range(r.origin_body + 1):
+        _body_forces(r, lv, st, b, w, t, o, X, SV, SM)
+
+
+# ---------------------------------------------------------------------------------------------
+# the launches
+
+
+@wp.kernel
+def levels_first_root_kernel(
+    r: Robot, lv: Levels, st: Step,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    SM: wp.array4d(dtype=wp.spatial_matrix), O: wp.array2d(dtype=wp.vec3),
+):  # fmt: skip
+    """The root group of the first substep (set 0): kinematics, inertias, contacts, origin."""
+    w = wp.tid()
+    _root_frames(r, lv, st, w, 0, 0, X, SV, SM, O)
+
+
+@wp.kernel
+def levels_first_level_kernel(
+    r: Robot, lv: Levels, st: Step, offset: int,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    SM: wp.array4d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32), O: wp.array2d(dtype=wp.vec3),
+):  # fmt: skip
+    """The bodies of one level in the first substep: kinematics, inertias, contacts (and a leaf's up pass)."""
+    i, w = wp.tid()
+    b = lv.order[offset + i]
+    qv = st.q_in[w * r.nq + r.qidx[b]]
+    qdv = st.qd_in[w * r.nd + r.didx[b]]
+    o = O[0, w]
+    _joint_pose(r, b, w, 0, qv, X)
+    _joint_motion(r, b, w, 0, o, qv, qdv, X, SV)
+    _body_forces(r, lv, st, b, w, 0, o, X, SV, SM)
+    if lv.leaf[b] != 0:
+        _joint_up(r, lv, st, b, w, 0, qv, qdv, SV, SM, SF)
+
+
+@wp.kernel
+def levels_up_kernel(
+    r: Robot, lv: Levels, st: Step, offset: int, t: int, s: int,
+    SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
+    SF: wp.array4d(dtype=wp.float32),
+):  # fmt: skip
+    """The up pass of the bodies of one height (outside the root group) in substep ``s`` (set ``t``)."""
+    i, w = wp.tid()
+    b = lv.order[offset + i]
+    qv = _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b])
+    qdv = _state(st.qd_in, st.qd_buf, st, s, w * r.nd + r.didx[b])
+    _joint_up(r, lv, st, b, w, t, qv, qdv, SV, SM, SF)
+
+
+@wp.kernel
+def levels_root_kernel(
+    r: Robot, lv: Levels, st: Step, t: int, tn: int, s: int, root_arm: wp.array(dtype=wp.spatial_matrix),
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    SM: wp.array4d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32), O: wp.array2d(dtype=wp.vec3),
+):  # fmt: skip
+    """Substep ``s`` of the root group (set ``t``): its up pass, solve, accelerations and update,
+    then its rows of the next substep (set ``tn``)."""
+    w = wp.tid()
+    if r.floating != 0:
+        IA, pA = _articulated(r, lv, 0, w, t, SV, SM)
+        acc0 = solve6(IA + root_arm[0], -pA)
+        SV[t, _ACC, 0, w] = acc0
+        # the FREE root at its COM (Newton's FREE joint)
+        iq = w * r.nq
+        idd = w * r.nd
+        w0 = wp.vec3(_state(st.qd_in, st.qd_buf, st, s, idd + 3), _state(st.qd_in, st.qd_buf, st, s, idd + 4),
+                     _state(st.qd_in, st.qd_buf, st, s, idd + 5))  # fmt: skip
+        vc0 = wp.vec3(_state(st.qd_in, st.qd_buf, st, s, idd + 0), _state(st.qd_in, st.qd_buf, st, s, idd + 1),
+                      _state(st.qd_in, st.qd_buf, st, s, idd + 2))  # fmt: skip
+        r0 = wp.quat(_state(st.q_in, st.q_buf, st, s, iq + 3), _state(st.q_in, st.q_buf, st, s, iq + 4),
+                     _state(st.q_in, st.q_buf, st, s, iq + 5), _state(st.q_in, st.q_buf, st, s, iq + 6))  # fmt: skip
+        w_new = w0 + wp.spatial_bottom(acc0) * st.dt
+        vc_new = vc0 + (wp.spatial_top(acc0) + wp.cross(w0, vc0)) * st.dt
+        r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * st.dt))
+        x_new = O[t, w] + vc_new * st.dt - wp.quat_rotate(r_new, r.com[0])
+        for k in range(3):
+            _write_state(st, s, iq + k, x_new[k], idd + k, vc_new[k])
+            _write_state(st, s, iq + 3 + k, r_new[k], idd + 3 + k, w_new[k])
+        if s < st.num_substeps - 1:
+            st.q_buf[s % st.num_slots, iq + 6] = r_new[3]
+        else:
+            st.q_out[iq + 6] = r_new[3]
+    else:
+        # a world-attached chain: up from its last body, then down (no local crosses an iteration)
+        for j in range(r.origin_body + 1):
+            b = r.origin_body - j
+            qv = _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b])
+            qdv = _state(st.qd_in, st.qd_buf, st, s, w * r.nd + r.didx[b])
+            _joint_up(r, lv, st, b, w, t, qv, qdv, SV, SM, SF)
+        for b in range(r.origin_body + 1):
+            _joint_down(r, st, b, w, t, s, SV, SF)
+    if s < st.num_substeps - 1:
+        _root_frames(r, lv, st, w, tn, s + 1, X, SV, SM, O)
+
+
+@wp.kernel
+def levels_down_kernel(
+    r: Robot, lv: Levels, st: Step, offset: int, t: int, tn: int, s: int,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+    SM: wp.array4d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32), O: wp.array2d(dtype=wp.vec3),
+):  # fmt: skip
+    """Substep ``s`` of the bodies of one level (set ``t``): accelerations and update, then their
+    rows of the next substep (set ``tn``), a leaf's up pass included."""
+    i, w = wp.tid()
+    b = lv.order[offset + i]
+    qn, qdn = _joint_down(r, st, b, w, t, s, SV, SF)
+    if s < st.num_substeps - 1:
+        o = O[tn, w]
+        _joint_pose(r, b, w, tn, qn, X)
+        _joint_motion(r, b, w, tn, o, qn, qdn, X, SV)
+        _body_forces(r, lv, st, b, w, tn, o, X, SV, SM)
+        if lv.leaf[b] != 0:
+            _joint_up(r, lv, st, b, w, tn, qn, qdn, SV, SM, SF)
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+class LevelArticulatedSim(ArticulationSolver):
+    """``num_envs`` copies of one robot, a thread per body and a launch per tree level and pass.
+
+    The drop-in alternative to :class:`~torchrl_shac.envs.table.TableArticulatedSim` (the same
+    :class:`~torchrl_shac.envs.articulation.ArticulationSolver` arguments and contract, the same
+    model); see the module docstring for how it differs. Meant for CUDA graphs: a control step is
+    tens (Ant) to hundreds (Humanoid) of launches.
+
+    Keyword Args:
+        block_dim: CUDA threads per block of every launch (``None``: Warp's 256; ignored on the CPU).
+        **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
+    """
+
+    options: tuple[str, ...] = ("block_dim",)
+
+    def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
+        check_block_dim(block_dim)
+        if not len(kwargs.get("gear", ())):
+            raise ValueError("gear is empty: solver='levels' needs at least one actuated dof (or use solver='fused').")
+        super().__init__(template, **kwargs)
+        self._kwargs = kwargs
+        self._table: TableArticulatedSim | None = None  # for contact_wrenches
+        self.block_dim = block_dim or 256
+        self.tables = RobotTables(template, kwargs["gear"], self.act_offset)
+        self.levels = LevelTables(self.tables)
+        self._robot = self.tables.to_device(self.device)
+        t, lt, dev = self.tables, self.levels, self.device
+        lv = Levels()
+        lv.children = wp.array(lt.children, dtype=wp.int32, device=dev)
+        lv.leaf = wp.array(lt.leaf, dtype=wp.int32, device=dev)
+        lv.order = wp.array(lt.order, dtype=wp.int32, device=dev)
+        lv.c_start = wp.array(lt.c_start, dtype=wp.int32, device=dev)
+        lv.cpoint = wp.array(t.cpoint[lt.c_order], dtype=wp.vec3, device=dev)
+        lv.cradius = wp.array(t.cradius[lt.c_order], dtype=wp.float32, device=dev)
+        self._levels = lv
+        self._sets: tuple[wp.array, ...] | None = None  # the two alternating sets (not recording)
+
+    @property
+    def launches_per_step(self) -> int:
+        """Kernel launches of one control step (forward)."""
+        lt = self.levels
+        return 1 + len(lt.down) + self.substeps * (len(lt.up) + 1 + len(lt.down))
+
+    # rows --------------------------------------------------------------------------------------
+
+    def _rows(self, sets: int) -> tuple[wp.array, ...]:
+        """``X, SV, SM, SF, O`` with ``sets`` rows each (the world's row included), uninitialised
+        (every entry a launch reads is written first), with zeroed gradients."""
+        n, b1 = self.num_envs, self.tables.nb + 1
+        shapes = [(wp.transform, (sets, b1, n), 7), (wp.spatial_vector, (sets, _NSV, b1, n), 6),
+                  (wp.spatial_matrix, (sets, _NSM, b1, n), 36), (wp.float32, (sets, _NSF, b1, n), 1),
+                  (wp.vec3, (sets, n), 3)]  # fmt: skip
+        sizes = [int(np.prod(s)) * c for _, s, c in shapes]
+        dev = wp.device_to_torch(self.device)
+        data = torch.empty(sum(sizes), dtype=torch.float32, device=dev)
+        grad = torch.zeros(sum(sizes), dtype=torch.float32, device=dev)
+        out, off = [], 0
+        for (dtype, shape, _), size in zip(shapes, sizes, strict=True):
+            out.append(_typed(data[off : off + size], grad[off : off + size], dtype, shape, False))
+            off += size
+        return tuple(out)
+
+    # the contract -----------------------------------------------------------------------------
+
+    def simulate(
+        self,
+        action: wp.array,
+        joint_q: wp.array,
+        joint_qd: wp.array,
+        params: dict[str, wp.array],
+        joint_q_out: wp.array,
+        joint_qd_out: wp.array,
+        *,
+        record: bool,
+    ) -> None:
+        """One control step (see :meth:`ArticulationSolver.simulate`): the launches of the module docstring."""
+        qb, qdb = substep_buffers(self, record)
+        if record:
+            rows = self._rows(self.substeps)
+        else:
+            if self._sets is None:
+                self._sets = self._rows(2)
+            rows = self._sets
+        X, SV, SM, SF, O = rows
+        nsets = X.shape[0]
+        st = Step()
+        st.q_in, st.qd_in, st.q_buf, st.qd_buf = joint_q, joint_qd, qb, qdb
+        st.q_out, st.qd_out, st.action = joint_q_out, joint_qd_out, action
+        st.strength = params["action_strength"]
+        st.ke, st.kd, st.kf, st.mu = (params[k] for k in ("contact_ke", "contact_kd", "contact_kf", "contact_mu"))
+        st.num_substeps, st.num_slots, st.dt, st.implicit = self.substeps, qb.shape[0], self.dt, int(self.implicit_contact)
+        r, lv, lt, n, dev, bd = self._robot, self._levels, self.levels, self.num_envs, self.device, self.block_dim
+        wp.launch(levels_first_root_kernel, dim=n, inputs=[r, lv, st, X, SV, SM, O], device=dev, block_dim=bd)
+        for off, cnt in lt.down:
+            wp.launch(levels_first_level_kernel, dim=(cnt, n), inputs=[r, lv, st, off, X, SV, SM, SF, O],
+                      device=dev, block_dim=bd)  # fmt: skip
+        for s in range(self.substeps):
+            t, tn = s % nsets, (s + 1) % nsets
+            for off, cnt in lt.up:
+                wp.launch(levels_up_kernel, dim=(cnt, n), inputs=[r, lv, st, off, t, s, SV, SM, SF], device=dev,
+                          block_dim=bd)  # fmt: skip
+            wp.launch(levels_root_kernel, dim=n, inputs=[r, lv, st, t, tn, s, r.root_arm, X, SV, SM, SF, O],
+                      device=dev, block_dim=bd)  # fmt: skip
+            for off, cnt in lt.down:
+                wp.launch(levels_down_kernel, dim=(cnt, n), inputs=[r, lv, st, off, t, tn, s, X, SV, SM, SF, O],
+                          device=dev, block_dim=bd)  # fmt: skip
+
+    def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
+        """Ground-contact wrenches ``[num_envs * bodies]`` of a state: the table solver's, built
+        on first use (the same model; forward only, diagnostics)."""
+        if self._table is None:
+            self._table = TableArticulatedSim(self.template, **self._kwargs)
+        return self._table.contact_wrenches(joint_q, joint_qd, params)
