@@ -5,6 +5,7 @@
 # calls that carry them; docs/benchmarks.md, *Owed measurements*), then on the warm machine:
 #   bash benchmarks/gpu_suite.sh fused        # issue 3: fused solver (cold start, throughput, kernel times), GPU tests
 #   bash benchmarks/gpu_suite.sh table        # issue 4: the table solver on the card: its GPU tests, block sizes, ncu
+#   bash benchmarks/gpu_suite.sh levels       # issue 4: the level-parallel solver: launch cost, Ant epochs vs fused, tests
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
 #   bash benchmarks/gpu_suite.sh fastmath     # issue 4: the fused kernel with --use_fast_math: speed, and its GPU test
@@ -62,6 +63,21 @@ case "$what" in
       --section MemoryWorkloadAnalysis --section ComputeWorkloadAnalysis \
       python benchmarks/kernel_profile.py --env ant --num-envs 64 --solver table > "$OUT/ncu_table_ant.txt" 2>&1
     grep -i "stall\|IPC\|Hit Rate\|Duration" "$OUT/ncu_table_ant.txt" | head -30 ;;
+  levels)  # issue 4: the level-parallel solver (solver="levels"; precompile_cuda.py --levels skips NVRTC): what a
+           # launch costs in a CUDA graph, 60-epoch Ant SHAC runs with it and with the fused solver (median
+           # epoch time, window graph on), its GPU tests, then eager kernel throughput
+    timeout 90 python benchmarks/graph_node_latency.py --kernels 200 --threads 64 576 1408 \
+      --out "$OUT/graph_node_latency.json" 2>&1 | grep "^{"
+    C="--env ant --seed 0 --device cuda:0 --epochs ${EPOCHS:-60} --eval-interval 0 --checkpoint-interval 1000 --progress-bar false"
+    timeout 200 python examples/train_shac.py $C --env-kwargs '{"solver": "levels"}' --out "$OUT/e_levels" 2>&1 | tail -2
+    timeout 120 python examples/train_shac.py $C --out "$OUT/e_fused" 2>&1 | tail -2
+    for d in "$OUT"/e_levels "$OUT"/e_fused; do
+      python -c "import statistics,sys; v=[float(l.split(',')[1]) for l in open(sys.argv[1]+'/epoch_time_s.csv')]; print(sys.argv[1], 'median epoch (from epoch 5)', statistics.median(v[5:]), 'epochs', len(v))" "$d"
+    done
+    rm -rf "$OUT"/e_*/checkpoints; tar czf "$OUT/levels_runs.tar.gz" -C "$OUT" e_levels e_fused && rm -rf "$OUT"/e_levels "$OUT"/e_fused
+    timeout 200 python -m pytest -q -m gpu tests -p no:cacheprovider -k "levels" 2>&1 | tail -3
+    timeout 120 python benchmarks/env_throughput.py --envs ant humanoid --solvers levels fused --num-envs 64 \
+      --raw-only --repeats 3 --device cuda:0 --out "$OUT/tp_levels.json" 2>&1 | grep "^| " ;;
   fused)  # issue 3: the fused solver at 64..4096 worlds (cold start, throughput, kernel times), then the GPU tests
     timeout 120 python benchmarks/first_step_time.py --envs ant humanoid --device cuda:0 2>&1 | grep -v -i warn \
       | tee "$OUT/first_step.jsonl"

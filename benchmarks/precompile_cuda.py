@@ -3,6 +3,7 @@
     python benchmarks/precompile_cuda.py --envs ant humanoid hopper cheetah --arch 90 --cache .warp-cache
     python benchmarks/precompile_cuda.py --envs ant humanoid --fast-math on --cache .warp-cache-fm
     python benchmarks/precompile_cuda.py --table --envs --cache .warp-cache   # the table solver's one module
+    python benchmarks/precompile_cuda.py --levels --envs --cache .warp-cache  # the level solver's one module
 
 On a GPU machine, ``export WARP_CACHE_PATH=$PWD/.warp-cache`` then finds the generated modules
 compiled (an sm_90 cubin each) instead of spending minutes in NVRTC on the first step. The module
@@ -23,6 +24,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--envs", nargs="*", default=["ant", "humanoid"])
     p.add_argument("--table", action="store_true",
                    help="also compile the table-driven solver's module (solver='table'; one for every robot)")
+    p.add_argument("--levels", action="store_true",
+                   help="also compile the level-parallel solver's module (solver='levels'; one for every robot)")
     p.add_argument("--arch", type=int, default=90)
     p.add_argument("--cache", default=".warp-cache", help="Warp kernel cache directory to compile into")
     p.add_argument("--block-dims", nargs="+", type=int, default=[0],
@@ -43,6 +46,13 @@ def main(argv: list[str] | None = None) -> None:
         t0 = time.perf_counter()
         wp.compile_aot_module(table, arch=args.arch, use_ptx=False, module_dir=None)
         print(json.dumps({"module": table.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
+
+    if args.levels:
+        import torchrl_shac.envs.levels as levels
+
+        t0 = time.perf_counter()
+        wp.compile_aot_module(levels, arch=args.arch, use_ptx=False, module_dir=None)
+        print(json.dumps({"module": levels.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
 
     for name in args.envs:
         env = make_env(name, num_envs=1, seed=0, solver="fused")

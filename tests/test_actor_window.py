@@ -16,9 +16,9 @@ from torchrl_shac.trainers.actor_window import ActorWindow, _load_static, _stati
 from torchrl_shac.transforms import StandardObservationNorm
 
 
-def _parts(name: str, num_envs: int = 4, episode_length: int = 3, *, device: str = "cpu", hidden=(16,)):
+def _parts(name: str, num_envs: int = 4, episode_length: int = 3, *, device: str = "cpu", hidden=(16,), **env_kwargs):
     """A normalised env, SHAC actor and loss, as the trainer builds them (also used by test_gpu.py)."""
-    base = make_env(name, num_envs=num_envs, device=device, seed=0, episode_length=episode_length)
+    base = make_env(name, num_envs=num_envs, device=device, seed=0, episode_length=episode_length, **env_kwargs)
     obs_dim = base.observation_spec["observation"].shape[-1]
     norm = StandardObservationNorm(torch.zeros(obs_dim, device=device), torch.ones(obs_dim, device=device),
                                    in_keys=["observation"], out_keys=["observation_norm"])

@@ -27,7 +27,7 @@ def _reward_and_action_gradient(env, start):
 
 
 #: (env, solver): the same solver on both devices (the robots' default differs: table on the CPU, fused on CUDA)
-_DEVICE_CASES = [("cartpole_swingup", None)] + [(n, s) for n in ("ant", "humanoid") for s in ("fused", "table")]
+_DEVICE_CASES = [("cartpole_swingup", None)] + [(n, s) for n in ("ant", "humanoid") for s in ("fused", "table", "levels")]
 
 
 @pytest.mark.parametrize("name, solver", [c for c in _DEVICE_CASES if c[0] in list_envs()])
@@ -69,11 +69,13 @@ def test_block_dim_does_not_change_the_results(name, block_dim):
     assert torch.equal(r_b, r) and torch.equal(g_b, g)
 
 
+@pytest.mark.parametrize("solver", ["table", "levels"])
 @pytest.mark.parametrize("name", ["ant", "humanoid"])
-def test_table_solver_matches_the_fused_solver_on_cuda(name):
-    # the same model in one table-driven kernel (tests/test_table_solver.py on the CPU): on the card too
+def test_table_and_levels_solvers_match_the_fused_solver_on_cuda(name, solver):
+    # the same model in one table-driven kernel, or a launch per tree level (tests/test_table_solver.py,
+    # tests/test_levels_solver.py on the CPU): on the card too
     start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
-    r_t, g_t = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0, solver="table"), start)
+    r_t, g_t = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0, solver=solver), start)
     r_f, g_f = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0), start)
     torch.testing.assert_close(r_t, r_f, rtol=1e-3, atol=1e-3)
     torch.testing.assert_close(g_t, g_f, rtol=2e-2, atol=1e-3 * g_f.abs().max().item() + 1e-5)
@@ -97,8 +99,10 @@ def test_cuda_trainer_epoch(tmp_path):
 def _window_parts(name: str):
     from test_actor_window import _parts
 
-    # short episodes and early termination: worlds reset inside every window
-    return _parts(name, num_envs=64, episode_length=12, device="cuda:0", hidden=(64, 64))
+    # short episodes and early termination: worlds reset inside every window; "ant-levels": solver="levels"
+    name, _, solver = name.partition("-")
+    kw = {"solver": solver} if solver else {}
+    return _parts(name, num_envs=64, episode_length=12, device="cuda:0", hidden=(64, 64), **kw)
 
 
 def _eager_then_rewind(eager, start, actor, dev, gen):
@@ -117,7 +121,7 @@ def _eager_then_rewind(eager, start, actor, dev, gen):
     return ref, ref_loss, ref_last, ref_grads
 
 
-@pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant"] if n in list_envs()])
+@pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant", "ant-levels"] if n.split("-")[0] in list_envs()])
 def test_captured_window_replays_the_eager_window(name):
     """The window replayed from a CUDA graph (resets inside it, exploration noise, backward) equals the
     eager window from the same start and random state, and restoring the random state replays the
