@@ -6,6 +6,7 @@
 #   bash benchmarks/gpu_suite.sh fused        # issue 3: fused solver (cold start, throughput, kernel times), GPU tests
 #   bash benchmarks/gpu_suite.sh table        # issue 4: the table solver on the card: its GPU tests, block sizes, ncu
 #   bash benchmarks/gpu_suite.sh levels       # issue 4: the level-parallel solver: launch cost, Ant epochs vs fused, tests
+#   bash benchmarks/gpu_suite.sh levels_blocks  # issue 4: the level-parallel solver's block size: Ant epochs vs fused
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
 #   bash benchmarks/gpu_suite.sh fastmath     # issue 4: the fused kernel with --use_fast_math: speed, and its GPU test
@@ -72,12 +73,24 @@ case "$what" in
     timeout 200 python examples/train_shac.py $C --env-kwargs '{"solver": "levels"}' --out "$OUT/e_levels" 2>&1 | tail -2
     timeout 120 python examples/train_shac.py $C --out "$OUT/e_fused" 2>&1 | tail -2
     for d in "$OUT"/e_levels "$OUT"/e_fused; do
-      python -c "import statistics,sys; v=[float(l.split(',')[1]) for l in open(sys.argv[1]+'/epoch_time_s.csv')]; print(sys.argv[1], 'median epoch (from epoch 5)', statistics.median(v[5:]), 'epochs', len(v))" "$d"
+      python -c "import statistics,sys; v=[float(l.split(',')[1]) for l in open(sys.argv[1])]; print(sys.argv[1], 'median epoch (from epoch 5)', statistics.median(v[5:]), 'epochs', len(v))" "$d"/logs/*/scalars/epoch_time_s.csv
     done
     rm -rf "$OUT"/e_*/checkpoints; tar czf "$OUT/levels_runs.tar.gz" -C "$OUT" e_levels e_fused && rm -rf "$OUT"/e_levels "$OUT"/e_fused
     timeout 200 python -m pytest -q -m gpu tests -p no:cacheprovider -k "levels" 2>&1 | tail -3
     timeout 120 python benchmarks/env_throughput.py --envs ant humanoid --solvers levels fused --num-envs 64 \
       --raw-only --repeats 3 --device cuda:0 --out "$OUT/tp_levels.json" 2>&1 | grep "^| " ;;
+  levels_blocks)  # issue 4: the level-parallel solver's CUDA block size (BLOCKS, default "32 64 16"): Ant SHAC
+                  # epochs (window graph on) against the fused solver's, EPOCHS (default 40) each
+    C="--env ant --seed 0 --device cuda:0 --epochs ${EPOCHS:-40} --eval-interval 0 --checkpoint-interval 1000 --progress-bar false"
+    for B in ${BLOCKS:-32 64 16}; do
+      timeout 150 python examples/train_shac.py $C --env-kwargs "{\"solver\": \"levels\", \"solver_options\": {\"block_dim\": $B}}" \
+        --out "$OUT/e_levels_b$B" > /dev/null 2>&1
+    done
+    [ "${FUSED:-1}" = 1 ] && timeout 120 python examples/train_shac.py $C --out "$OUT/e_fused" > /dev/null 2>&1
+    for d in "$OUT"/e_*; do
+      python -c "import statistics,sys; v=[float(l.split(',')[1]) for l in open(sys.argv[1])]; print(sys.argv[1].split('/')[-5], 'median epoch (from epoch 5)', round(statistics.median(v[5:]), 4), 'epochs', len(v))" "$d"/logs/*/scalars/epoch_time_s.csv
+    done
+    rm -rf "$OUT"/e_*/checkpoints; tar czf "$OUT/levels_blocks_runs.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d e_*) && rm -rf "$OUT"/e_* ;;
   fused)  # issue 3: the fused solver at 64..4096 worlds (cold start, throughput, kernel times), then the GPU tests
     timeout 120 python benchmarks/first_step_time.py --envs ant humanoid --device cuda:0 2>&1 | grep -v -i warn \
       | tee "$OUT/first_step.jsonl"
