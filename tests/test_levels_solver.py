@@ -1,0 +1,97 @@
+"""The level-parallel solver (``solver="levels"``) against the table-driven one (CPU).
+
+Both integrate the same model over the same virtual bodies (:class:`~torchrl_shac.envs.table.RobotTables`);
+the level solver spreads each world's substep over a thread per body and a launch per tree level, so
+states and gradients agree to float32 rounding.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from fd_helpers import make_test_env, rollout_return
+from test_fused_solver import _run
+
+from torchrl_shac.envs.levels import LevelArticulatedSim, LevelTables
+from torchrl_shac.envs.table import RobotTables, TableArticulatedSim
+
+
+def _sims(env, substeps: int, implicit: bool = True):
+    kw = dict(num_envs=env.num_envs, device="cpu", substeps=substeps, frame_dt=env.sim.dt * substeps, gear=env.gear,
+              act_offset=env.sim.act_offset, implicit_contact=implicit)  # fmt: skip
+    return TableArticulatedSim(env.sim.template, **kw), LevelArticulatedSim(env.sim.template, **kw)
+
+
+@pytest.mark.parametrize("name, implicit", [("ant", True), ("ant", False), ("humanoid", True), ("hopper", True),
+                                            ("cheetah", True)])  # fmt: skip
+def test_same_states_as_table(name, implicit):
+    env = make_test_env(name, num_envs=4)
+    td = env.reset()  # stochastic init: feet on or near the ground, random joint angles and rates
+    q, qd = td["state", "joint_q"], td["state", "joint_qd"]
+    params = {k: td["params", k] for k in env.param_keys}
+    steps = 6
+    actions = torch.rand(steps, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    table, levels = _sims(env, env.sim.substeps, implicit)
+    qa, qda = _run(table, actions, q, qd, params)
+    qb, qdb = _run(levels, actions, q, qd, params)
+    assert (qa - q).abs().max() > 1e-2  # it moved
+    assert torch.allclose(qa, qb, atol=1e-5, rtol=0), float((qa - qb).abs().max())
+    assert torch.allclose(qda, qdb, atol=2e-5 * float(qda.abs().max()), rtol=0), float((qda - qdb).abs().max())
+
+
+@pytest.mark.parametrize("name, steps, rtol", [("ant", 3, 1e-4), ("humanoid", 2, 1e-2), ("hopper", 3, 1e-4)])
+def test_same_gradients_as_table(name, steps, rtol):
+    """Gradients of a short rollout's return w.r.t. the actions, the initial state and every
+    physics parameter (in contact), through the tape of the level solver's launches."""
+    grads = []
+    for solver in ("table", "levels"):
+        env = make_test_env(name, num_envs=2, solver=solver)
+        td = env.reset()
+        with torch.no_grad():  # settle onto the ground
+            for _ in range(4):
+                td["action"] = torch.zeros(2, env.action_dim)
+                td = env.step_and_maybe_reset(td)[1]
+        q0 = td["state", "joint_q"].clone().requires_grad_(True)
+        params = {k: td["params", k].clone().requires_grad_(True) for k in env.param_keys}
+        actions = torch.rand(steps, 2, env.action_dim, generator=torch.Generator().manual_seed(2)) * 2 - 1
+        actions.requires_grad_(True)
+        rollout_return(env, td, actions, state={"joint_q": q0}, params=params).backward()
+        grads.append([actions.grad, q0.grad, *(params[k].grad for k in env.param_keys)])
+    for ga, gb in zip(*grads, strict=True):
+        assert torch.isfinite(gb).all()
+        assert torch.allclose(ga, gb, atol=rtol * float(ga.abs().max()) + 1e-6, rtol=0), (ga, gb)
+    assert grads[1][0].abs().sum() > 0 and grads[1][1].abs().sum() > 0
+
+
+def test_recording_does_not_change_the_step():
+    """Recording (a row set per substep) and not recording (two alternating sets) give the same states."""
+    env = make_test_env("ant", num_envs=2, solver="levels")
+    td = env.reset()
+    td["action"] = torch.rand(2, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    with torch.no_grad():
+        a = env.step(td.clone())
+    td_rec = td.clone()
+    td_rec["action"] = td["action"].clone().requires_grad_(True)
+    b = env.step(td_rec)
+    for k in ("joint_q", "joint_qd"):
+        assert torch.equal(a["next", "state", k], b["next", "state", k].detach())
+
+
+def test_level_structure_of_the_ant():
+    env = make_test_env("ant", num_envs=1, solver="levels")
+    lt = env.sim.levels
+    assert lt.level.tolist() == [0, 1, 2, 1, 2, 1, 2, 1, 2]  # torso, then hip and ankle of each leg
+    assert lt.height.tolist() == [2, 1, 0, 1, 0, 1, 0, 1, 0]
+    assert [c for _, c in lt.down] == [4, 4] and [c for _, c in lt.up] == [4]  # the hips' up pass
+    assert sorted(lt.children[0].tolist()) == [1, 3, 5, 7]
+    # first substep's kinematics (root + 2 levels), then per substep: up (hips), root, down (2 levels)
+    assert env.sim.launches_per_step == 3 + env.sim.substeps * 4
+
+
+def test_too_many_children_is_refused():
+    env = make_test_env("ant", num_envs=1, solver="table")
+    t = RobotTables(env.sim.template, env.gear, env.sim.act_offset)
+    t.parent = t.parent.copy()
+    t.parent[[2, 4, 6, 8]] = 0  # the ankles hang off the torso too: 8 children
+    with pytest.raises(NotImplementedError, match="8 children; solver=.levels. supports at most 4"):
+        LevelTables(t)
