@@ -27,7 +27,9 @@ def _reward_and_action_gradient(env, start):
 
 
 #: (env, solver): the same solver on both devices (the robots' default differs: table on the CPU, fused on CUDA)
-_DEVICE_CASES = [("cartpole_swingup", None)] + [(n, s) for n in ("ant", "humanoid") for s in ("fused", "table", "levels")]
+_DEVICE_CASES = [("cartpole_swingup", None)] + [
+    (n, s) for n in ("ant", "humanoid") for s in ("fused", "table", "levels")
+]
 
 
 @pytest.mark.parametrize("name, solver", [c for c in _DEVICE_CASES if c[0] in list_envs()])
@@ -121,7 +123,10 @@ def _eager_then_rewind(eager, start, actor, dev, gen):
     return ref, ref_loss, ref_last, ref_grads
 
 
-@pytest.mark.parametrize("name", [n for n in ["cartpole_swingup", "ant", "ant-levels"] if n.split("-")[0] in list_envs()])
+_WINDOW_CASES = [n for n in ("cartpole_swingup", "ant", "ant-levels") if n.split("-")[0] in list_envs()]
+
+
+@pytest.mark.parametrize("name", _WINDOW_CASES)
 def test_captured_window_replays_the_eager_window(name):
     """The window replayed from a CUDA graph (resets inside it, exploration noise, backward) equals the
     eager window from the same start and random state, and restoring the random state replays the

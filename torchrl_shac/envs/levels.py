@@ -602,7 +602,8 @@ class LevelArticulatedSim(ArticulationSolver):
         st.q_out, st.qd_out, st.action = joint_q_out, joint_qd_out, action
         st.strength = params["action_strength"]
         st.ke, st.kd, st.kf, st.mu = (params[k] for k in ("contact_ke", "contact_kd", "contact_kf", "contact_mu"))
-        st.num_substeps, st.num_slots, st.dt, st.implicit = self.substeps, qb.shape[0], self.dt, int(self.implicit_contact)
+        st.num_substeps, st.num_slots = self.substeps, qb.shape[0]
+        st.dt, st.implicit = self.dt, int(self.implicit_contact)
         r, lv, lt, n, dev, bd = self._robot, self._levels, self.levels, self.num_envs, self.device, self.block_dim
         wp.launch(levels_first_root_kernel, dim=n, inputs=[r, lv, st, X, SV, SM, O], device=dev, block_dim=bd)
         for off, cnt in lt.down:
