@@ -10,7 +10,10 @@ multiprocessors); here a launch runs the bodies of one level of every world at o
 chain is as long as the tree is deep. What it costs instead is launches: on a GPU, a short
 launch replayed from a CUDA graph costs a few microseconds (``benchmarks/graph_node_latency.py``),
 so this solver is meant for CUDA graphs (the SHAC trainer's window graph); eagerly, the host's
-launch cost dominates.
+launch cost dominates. **Measured on an H100 it is slower than the fused solver** (Ant SHAC epoch
+0.288 s against 0.127 s with the window graph; docs/solvers.md, *The level-parallel solver*): a
+launch whose threads fill several warps of a multiprocessor costs far more than the launch itself,
+so it is kept as an exact, deterministic alternative while its memory layout is worked on.
 
 **The passes of a substep.** Bodies are grouped by *level*: level 0 is the *root group* (the FREE
 root, or the virtual bodies of a world-attached root's dofs up to the real root body), level
