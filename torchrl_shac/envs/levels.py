@@ -48,12 +48,9 @@ from __future__ import annotations
 
 import newton
 import numpy as np
-import torch
 import warp as wp
 
-from torchrl_shac.envs.articulation import ArticulationSolver
 from torchrl_shac.envs.fused import (
-    check_block_dim,
     contact_inertia_blocks,
     crf,
     crm,
@@ -77,7 +74,7 @@ from torchrl_shac.envs.table import (
     Robot,
     RobotTables,
     TableArticulatedSim,
-    _typed,
+    typed_arrays,
 )
 
 __all__ = ["LevelArticulatedSim", "LevelTables"]
@@ -515,32 +512,24 @@ def levels_down_kernel(
 # ---------------------------------------------------------------------------------------------
 
 
-class LevelArticulatedSim(ArticulationSolver):
+class LevelArticulatedSim(TableArticulatedSim):
     """``num_envs`` copies of one robot, a thread per body and a launch per tree level and pass.
 
-    The drop-in alternative to :class:`~torchrl_shac.envs.table.TableArticulatedSim` (the same
-    :class:`~torchrl_shac.envs.articulation.ArticulationSolver` arguments and contract, the same
-    model); see the module docstring for how it differs. Meant for CUDA graphs: a control step is
-    tens (Ant) to hundreds (Humanoid) of launches.
+    The table solver's robot tables and model (and its :meth:`contact_wrenches`), stepped by the
+    launches of the module docstring instead of one table-driven kernel; the same
+    :class:`~torchrl_shac.envs.articulation.ArticulationSolver` arguments and contract. Meant for
+    CUDA graphs: a control step is tens (Ant) to hundreds (Humanoid) of launches.
 
     Keyword Args:
         block_dim: CUDA threads per block of every launch (``None``: Warp's 256; ignored on the CPU).
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
-    options: tuple[str, ...] = ("block_dim",)
+    name = "levels"
 
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
-        check_block_dim(block_dim)
-        if not len(kwargs.get("gear", ())):
-            raise ValueError("gear is empty: solver='levels' needs at least one actuated dof (or use solver='fused').")
-        super().__init__(template, **kwargs)
-        self._kwargs = kwargs
-        self._table: TableArticulatedSim | None = None  # for contact_wrenches
-        self.block_dim = block_dim or 256
-        self.tables = RobotTables(template, kwargs["gear"], self.act_offset)
+        super().__init__(template, block_dim=block_dim, **kwargs)
         self.levels = LevelTables(self.tables)
-        self._robot = self.tables.to_device(self.device)
         t, lt, dev = self.tables, self.levels, self.device
         lv = Levels()
         lv.children = wp.array(lt.children, dtype=wp.int32, device=dev)
@@ -567,15 +556,7 @@ class LevelArticulatedSim(ArticulationSolver):
         shapes = [(wp.transform, (sets, b1, n), 7), (wp.spatial_vector, (sets, _NSV, b1, n), 6),
                   (wp.spatial_matrix, (sets, _NSM, b1, n), 36), (wp.float32, (sets, _NSF, b1, n), 1),
                   (wp.vec3, (sets, n), 3)]  # fmt: skip
-        sizes = [int(np.prod(s)) * c for _, s, c in shapes]
-        dev = wp.device_to_torch(self.device)
-        data = torch.empty(sum(sizes), dtype=torch.float32, device=dev)
-        grad = torch.zeros(sum(sizes), dtype=torch.float32, device=dev)
-        out, off = [], 0
-        for (dtype, shape, _), size in zip(shapes, sizes, strict=True):
-            out.append(_typed(data[off : off + size], grad[off : off + size], dtype, shape, False))
-            off += size
-        return tuple(out)
+        return typed_arrays(shapes, self.device, world_major=False, zero_data=False)
 
     # the contract -----------------------------------------------------------------------------
 
@@ -607,7 +588,8 @@ class LevelArticulatedSim(ArticulationSolver):
         st.ke, st.kd, st.kf, st.mu = (params[k] for k in ("contact_ke", "contact_kd", "contact_kf", "contact_mu"))
         st.num_substeps, st.num_slots = self.substeps, qb.shape[0]
         st.dt, st.implicit = self.dt, int(self.implicit_contact)
-        r, lv, lt, n, dev, bd = self._robot, self._levels, self.levels, self.num_envs, self.device, self.block_dim
+        r, lv, lt, n, dev = self._robot, self._levels, self.levels, self.num_envs, self.device
+        bd = self.block_dim or 256
         wp.launch(levels_first_root_kernel, dim=n, inputs=[r, lv, st, X, SV, SM, O], device=dev, block_dim=bd)
         for off, cnt in lt.down:
             wp.launch(levels_first_level_kernel, dim=(cnt, n), inputs=[r, lv, st, off, X, SV, SM, SF, O],
@@ -622,10 +604,3 @@ class LevelArticulatedSim(ArticulationSolver):
             for off, cnt in lt.down:
                 wp.launch(levels_down_kernel, dim=(cnt, n), inputs=[r, lv, st, off, t, tn, s, X, SV, SM, SF, O],
                           device=dev, block_dim=bd)  # fmt: skip
-
-    def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
-        """Ground-contact wrenches ``[num_envs * bodies]`` of a state: the table solver's, built
-        on first use (the same model; forward only, diagnostics)."""
-        if self._table is None:
-            self._table = TableArticulatedSim(self.template, **self._kwargs)
-        return self._table.contact_wrenches(joint_q, joint_qd, params)

@@ -505,6 +505,23 @@ def _typed(data: torch.Tensor, grad: torch.Tensor, dtype, shape: tuple[int, ...]
     return a
 
 
+def typed_arrays(
+    shapes: list[tuple[object, tuple[int, ...], int]], device, *, world_major: bool, zero_data: bool = True
+) -> tuple[wp.array, ...]:
+    """Warp arrays of ``(dtype, shape, floats per element)`` (worlds last) over one float32 tensor
+    of data and one of gradients (zeroed; the data too unless ``zero_data=False``), laid out as
+    :func:`_typed` says."""
+    sizes = [int(np.prod(s)) * c for _, s, c in shapes]
+    dev = wp.device_to_torch(device)
+    data = (torch.zeros if zero_data else torch.empty)(sum(sizes), dtype=torch.float32, device=dev)
+    grad = torch.zeros(sum(sizes), dtype=torch.float32, device=dev)
+    out, off = [], 0
+    for (dtype, shape, _), size in zip(shapes, sizes, strict=True):
+        out.append(_typed(data[off : off + size], grad[off : off + size], dtype, shape, world_major))
+        off += size
+    return tuple(out)
+
+
 class TableArticulatedSim(ArticulationSolver):
     """``num_envs`` copies of one robot, one table-driven Warp kernel per control step.
 
@@ -519,11 +536,15 @@ class TableArticulatedSim(ArticulationSolver):
     """
 
     options: tuple[str, ...] = ("block_dim",)
+    #: the ``solver=`` value of this class (in error messages)
+    name = "table"
 
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
         check_block_dim(block_dim)
         if not len(kwargs.get("gear", ())):
-            raise ValueError("gear is empty: solver='table' needs at least one actuated dof (or use solver='fused').")
+            raise ValueError(
+                f"gear is empty: solver={self.name!r} needs at least one actuated dof (or use solver='fused')."
+            )
         super().__init__(template, **kwargs)
         self.block_dim = block_dim
         self.tables = RobotTables(template, kwargs["gear"], self.act_offset)
@@ -539,15 +560,7 @@ class TableArticulatedSim(ArticulationSolver):
         n, b1 = self.num_envs, self.tables.nb + 1
         shapes = [(wp.transform, (b1, n), 7), (wp.spatial_vector, (b1, _NSV, n), 6),
                   (wp.spatial_matrix, (b1, n), 36), (wp.float32, (b1, _NSF, n), 1)]  # fmt: skip
-        sizes = [int(np.prod(s)) * c for _, s, c in shapes]
-        dev = wp.device_to_torch(self.device)
-        data = torch.zeros(sum(sizes), dtype=torch.float32, device=dev)
-        grad = torch.zeros(sum(sizes), dtype=torch.float32, device=dev)
-        out, off = [], 0
-        for (dtype, shape, _), size in zip(shapes, sizes, strict=True):
-            out.append(_typed(data[off:off + size], grad[off:off + size], dtype, shape, self.device.is_cpu))
-            off += size
-        return tuple(out)
+        return typed_arrays(shapes, self.device, world_major=self.device.is_cpu)
 
     # the contract -----------------------------------------------------------------------------
 
