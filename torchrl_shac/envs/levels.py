@@ -52,29 +52,26 @@ import warp as wp
 
 from torchrl_shac.envs.fused import (
     contact_inertia_blocks,
-    crf,
-    crm,
     ground_contact,
-    joint_passive_force,
     read_state,
     solve6,
     spatial_from_blocks,
-    spatial_inertia_at,
     substep_buffers,
 )
 from torchrl_shac.envs.table import (
-    _ARM,
-    _DAMP,
-    _LKD,
-    _LKE,
-    _LOWER,
-    _REST,
-    _STIFF,
-    _UPPER,
     Robot,
     RobotTables,
     TableArticulatedSim,
+    body_rigid,
+    free_root_read,
+    free_root_update,
+    joint_accel,
+    joint_articulate,
+    joint_force,
+    joint_motion,
+    joint_pose,
     typed_arrays,
+    write_state,
 )
 
 __all__ = ["LevelArticulatedSim", "LevelTables"]
@@ -201,50 +198,29 @@ def _state(x_in: wp.array(dtype=wp.float32), x_buf: wp.array2d(dtype=wp.float32)
 
 
 @wp.func
-def _write_state(st: Step, s: int, iq: int, qn: float, idd: int, qdn: float):
-    """Store one dof's coordinate and rate after substep ``s``."""
-    if s < st.num_substeps - 1:
-        so = s % st.num_slots
-        st.q_buf[so, iq] = qn
-        st.qd_buf[so, idd] = qdn
-    else:
-        st.q_out[iq] = qn
-        st.qd_out[idd] = qdn
-
-
-@wp.func
-def _joint_pose(r: Robot, b: int, w: int, t: int, qv: float, X: wp.array3d(dtype=wp.transform)):
-    """Pose of (one-dof) body ``b`` in set ``t`` from its parent's."""
-    pf = float(r.prismatic[b])
-    ax = r.axis[b]
-    Xj = wp.transform_multiply(X[t, r.parent[b], w], r.X_p[b])
-    Xq = wp.transform(ax * (qv * pf), wp.quat_from_axis_angle(ax, qv * (1.0 - pf)))
-    X[t, b, w] = wp.transform_multiply(wp.transform_multiply(Xj, Xq), r.X_c_inv[b])
-
-
-@wp.func
-def _joint_motion(
+def _joint_motion_rows(
     r: Robot, b: int, w: int, t: int, o: wp.vec3, qv: float, qdv: float,
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
 ):  # fmt: skip
     """Motion subspace, twist, velocity-product acceleration and acceleration at ``qdd = 0`` of
     (one-dof) body ``b`` in set ``t``, from its parent's rows (about the origin ``o``)."""
     p = r.parent[b]
-    pf = float(r.prismatic[b])
-    rf = 1.0 - pf
-    ax = r.axis[b]
-    Xj = wp.transform_multiply(X[t, p, w], r.X_p[b])
-    Rj = wp.transform_get_rotation(Xj)
-    a = wp.quat_rotate(Rj, ax)
-    ra = wp.transform_get_translation(Xj) + wp.quat_rotate(Rj, ax * (qv * pf)) - o
-    Sb = wp.spatial_vector(wp.cross(ra, a) * rf + a * pf, a * rf)
-    vj = Sb * qdv
-    vb = SV[t, _V, p, w] + vj
-    cb = crm(vb, vj)
+    Sb, vb, cb = joint_motion(r, b, X[t, p, w], o, qv, qdv, SV[t, _V, p, w])
     SV[t, _S, b, w] = Sb
     SV[t, _V, b, w] = vb
     SV[t, _C, b, w] = cb
     SV[t, _AB, b, w] = SV[t, _AB, p, w] + cb
+
+
+@wp.func
+def _joint_frame(
+    r: Robot, b: int, w: int, t: int, o: wp.vec3, qv: float, qdv: float,
+    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
+):  # fmt: skip
+    """Kinematics of (one-dof) body ``b`` in set ``t`` from its parent's rows: its pose, then
+    :func:`_joint_motion_rows`."""
+    X[t, b, w] = joint_pose(r, b, X[t, r.parent[b], w], qv)
+    _joint_motion_rows(r, b, w, t, o, qv, qdv, X, SV)
 
 
 @wp.func
@@ -257,15 +233,8 @@ def _body_forces(
     then its contact points' wrenches and implicit terms added (atomically, by this thread only)."""
     Ib = wp.spatial_matrix()
     pb = wp.spatial_vector()
-    mb = r.mass[b]
-    if mb > 0.0:
-        Xb = X[t, b, w]
-        R = wp.quat_to_matrix(wp.transform_get_rotation(Xb))
-        cm = wp.transform_point(Xb, r.com[b]) - o
-        Ib = spatial_inertia_at(mb, cm, R @ r.inertia[b] @ wp.transpose(R))
-        fg = r.gravity * mb
-        vb = SV[t, _V, b, w]
-        pb = crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg))
+    if r.mass[b] > 0.0:
+        Ib, pb = body_rigid(r, b, X[t, b, w], o, SV[t, _V, b, w])
     SM[t, _IA, b, w] = Ib
     SV[t, _PA, b, w] = pb
     dt_imp = st.dt * float(st.implicit)
@@ -302,22 +271,14 @@ def _joint_up(
 ):  # fmt: skip
     """The up pass of (one-dof) body ``b`` in set ``t``: ``U``, ``u``, ``D^-1`` and its parent's parts."""
     IA, pA = _articulated(r, lv, b, w, t, SV, SM)
-    dt_imp = st.dt * float(st.implicit)
-    tau = joint_passive_force(
-        qv, qdv, r.jparam[b, _LOWER], r.jparam[b, _UPPER], r.jparam[b, _LKE], r.jparam[b, _LKD], r.jparam[b, _DAMP],
-        r.jparam[b, _STIFF], r.jparam[b, _REST],
-    ) + st.action[w * r.na + r.aidx[b]] * (r.gear[b] * st.strength[w])  # fmt: skip
-    Sb = SV[t, _S, b, w]
-    Ub = IA @ Sb
-    ub = tau - wp.dot(Sb, pA)
-    Dinv = 1.0 / (wp.dot(Sb, Ub) + r.jparam[b, _ARM] + dt_imp * r.jparam[b, _DAMP])
-    Vb = Ub * Dinv
-    Ia = IA - wp.outer(Ub, Vb)
+    tau = joint_force(r, b, qv, qdv, st.action[w * r.na + r.aidx[b]], st.strength[w])
+    Ub, ub, Dinv, Ia, pa = joint_articulate(r, b, IA, pA, SV[t, _S, b, w], SV[t, _C, b, w], tau,
+                                            st.dt * float(st.implicit))  # fmt: skip
     SV[t, _U, b, w] = Ub
     SF[t, _UU, b, w] = ub
     SF[t, _DINV, b, w] = Dinv
     SM[t, _IC, b, w] = Ia
-    SV[t, _PC, b, w] = pA + Ia @ SV[t, _C, b, w] + Vb * ub
+    SV[t, _PC, b, w] = pa
 
 
 @wp.func
@@ -327,14 +288,16 @@ def _joint_down(
 ):  # fmt: skip
     """Body ``b``'s joint acceleration and spatial acceleration in set ``t``, and the semi-implicit
     Euler update of its dof after substep ``s``; returns the new ``(q, qd)``."""
-    ap = SV[t, _ACC, r.parent[b], w] + SV[t, _C, b, w]
-    qdd = SF[t, _DINV, b, w] * (SF[t, _UU, b, w] - wp.dot(SV[t, _U, b, w], ap))
-    SV[t, _ACC, b, w] = ap + SV[t, _S, b, w] * qdd
+    qdd, ab = joint_accel(SV[t, _ACC, r.parent[b], w] + SV[t, _C, b, w], SV[t, _S, b, w], SV[t, _U, b, w],
+                          SF[t, _UU, b, w], SF[t, _DINV, b, w])  # fmt: skip
+    SV[t, _ACC, b, w] = ab
     iq = w * r.nq + r.qidx[b]
     idd = w * r.nd + r.didx[b]
     qdn = _state(st.qd_in, st.qd_buf, st, s, idd) + qdd * st.dt
     qn = _state(st.q_in, st.q_buf, st, s, iq) + qdn * st.dt
-    _write_state(st, s, iq, qn, idd, qdn)
+    so = s % st.num_slots
+    write_state(st.qd_out, st.qd_buf, s, st.num_substeps, so, idd, qdn)
+    write_state(st.q_out, st.q_buf, s, st.num_substeps, so, iq, qn)
     return qn, qdn
 
 
@@ -365,32 +328,23 @@ def _root_frames(
     ``s`` starts from, and the solve frame's origin ``O[t, w]`` (the real root body's COM)."""
     _world_rows(r, w, t, X, SV, SM)
     if r.floating != 0:
-        iq = w * r.nq
-        idd = w * r.nd
-        X[t, 0, w] = wp.transform(
-            wp.vec3(_state(st.q_in, st.q_buf, st, s, iq + 0), _state(st.q_in, st.q_buf, st, s, iq + 1),
-                    _state(st.q_in, st.q_buf, st, s, iq + 2)),
-            wp.quat(_state(st.q_in, st.q_buf, st, s, iq + 3), _state(st.q_in, st.q_buf, st, s, iq + 4),
-                    _state(st.q_in, st.q_buf, st, s, iq + 5), _state(st.q_in, st.q_buf, st, s, iq + 6)),
-        )  # fmt: skip
-        SV[t, _V, 0, w] = wp.spatial_vector(
-            _state(st.qd_in, st.qd_buf, st, s, idd + 0), _state(st.qd_in, st.qd_buf, st, s, idd + 1),
-            _state(st.qd_in, st.qd_buf, st, s, idd + 2), _state(st.qd_in, st.qd_buf, st, s, idd + 3),
-            _state(st.qd_in, st.qd_buf, st, s, idd + 4), _state(st.qd_in, st.qd_buf, st, s, idd + 5),
-        )  # fmt: skip
+        X0, V0 = free_root_read(st.q_in, st.qd_in, st.q_buf, st.qd_buf, s, (s + st.num_slots - 1) % st.num_slots,
+                                w * r.nq, w * r.nd)  # fmt: skip
+        X[t, 0, w] = X0
+        SV[t, _V, 0, w] = V0
         SV[t, _AB, 0, w] = wp.spatial_vector()
         SV[t, _C, 0, w] = wp.spatial_vector()
     else:
         # the chain's poses first (the origin is the last one's COM), then its twists
         for b in range(r.origin_body + 1):
-            _joint_pose(r, b, w, t, _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b]), X)
+            X[t, b, w] = joint_pose(r, b, X[t, r.parent[b], w], _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b]))
     o = wp.transform_point(X[t, r.origin_body, w], r.com[r.origin_body])
     O[t, w] = o
     if r.floating == 0:
         for b in range(r.origin_body + 1):
             qv = _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b])
             qdv = _state(st.qd_in, st.qd_buf, st, s, w * r.nd + r.didx[b])
-            _joint_motion(r, b, w, t, o, qv, qdv, X, SV)
+            _joint_motion_rows(r, b, w, t, o, qv, qdv, X, SV)
     for b in range(r.origin_body + 1):
         _body_forces(r, lv, st, b, w, t, o, X, SV, SM)
 
@@ -422,8 +376,7 @@ def levels_first_level_kernel(
     qv = st.q_in[w * r.nq + r.qidx[b]]
     qdv = st.qd_in[w * r.nd + r.didx[b]]
     o = O[0, w]
-    _joint_pose(r, b, w, 0, qv, X)
-    _joint_motion(r, b, w, 0, o, qv, qdv, X, SV)
+    _joint_frame(r, b, w, 0, o, qv, qdv, X, SV)
     _body_forces(r, lv, st, b, w, 0, o, X, SV, SM)
     if lv.leaf[b] != 0:
         _joint_up(r, lv, st, b, w, 0, qv, qdv, SV, SM, SF)
@@ -456,26 +409,10 @@ def levels_root_kernel(
         IA, pA = _articulated(r, lv, 0, w, t, SV, SM)
         acc0 = solve6(IA + root_arm[0], -pA)
         SV[t, _ACC, 0, w] = acc0
-        # the FREE root at its COM (Newton's FREE joint)
-        iq = w * r.nq
-        idd = w * r.nd
-        w0 = wp.vec3(_state(st.qd_in, st.qd_buf, st, s, idd + 3), _state(st.qd_in, st.qd_buf, st, s, idd + 4),
-                     _state(st.qd_in, st.qd_buf, st, s, idd + 5))  # fmt: skip
-        vc0 = wp.vec3(_state(st.qd_in, st.qd_buf, st, s, idd + 0), _state(st.qd_in, st.qd_buf, st, s, idd + 1),
-                      _state(st.qd_in, st.qd_buf, st, s, idd + 2))  # fmt: skip
-        r0 = wp.quat(_state(st.q_in, st.q_buf, st, s, iq + 3), _state(st.q_in, st.q_buf, st, s, iq + 4),
-                     _state(st.q_in, st.q_buf, st, s, iq + 5), _state(st.q_in, st.q_buf, st, s, iq + 6))  # fmt: skip
-        w_new = w0 + wp.spatial_bottom(acc0) * st.dt
-        vc_new = vc0 + (wp.spatial_top(acc0) + wp.cross(w0, vc0)) * st.dt
-        r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * st.dt))
-        x_new = O[t, w] + vc_new * st.dt - wp.quat_rotate(r_new, r.com[0])
-        for k in range(3):
-            _write_state(st, s, iq + k, x_new[k], idd + k, vc_new[k])
-            _write_state(st, s, iq + 3 + k, r_new[k], idd + 3 + k, w_new[k])
-        if s < st.num_substeps - 1:
-            st.q_buf[s % st.num_slots, iq + 6] = r_new[3]
-        else:
-            st.q_out[iq + 6] = r_new[3]
+        X0, V0 = free_root_read(st.q_in, st.qd_in, st.q_buf, st.qd_buf, s, (s + st.num_slots - 1) % st.num_slots,
+                                w * r.nq, w * r.nd)  # fmt: skip
+        free_root_update(r, X0, V0, acc0, O[t, w], st.dt, st.q_out, st.qd_out, st.q_buf, st.qd_buf, s,
+                         st.num_substeps, s % st.num_slots, w * r.nq, w * r.nd)  # fmt: skip
     else:
         # a world-attached chain: up from its last body, then down (no local crosses an iteration)
         for j in range(r.origin_body + 1):
@@ -502,8 +439,7 @@ def levels_down_kernel(
     qn, qdn = _joint_down(r, st, b, w, t, s, SV, SF)
     if s < st.num_substeps - 1:
         o = O[tn, w]
-        _joint_pose(r, b, w, tn, qn, X)
-        _joint_motion(r, b, w, tn, o, qn, qdn, X, SV)
+        _joint_frame(r, b, w, tn, o, qn, qdn, X, SV)
         _body_forces(r, lv, st, b, w, tn, o, X, SV, SM)
         if lv.leaf[b] != 0:
             _joint_up(r, lv, st, b, w, tn, qn, qdn, SV, SM, SF)

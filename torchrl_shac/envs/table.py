@@ -220,6 +220,139 @@ class Robot:
 
 
 # ---------------------------------------------------------------------------------------------
+# the model of one virtual body, on values (shared by this solver and the level-parallel one,
+# :mod:`torchrl_shac.envs.levels`, which only lay their rows out differently)
+
+
+@wp.func
+def write_state(
+    x_out: wp.array(dtype=wp.float32), x_buf: wp.array2d(dtype=wp.float32), s: int, num_substeps: int, slot: int,
+    i: int, v: float,
+):  # fmt: skip
+    """Store entry ``i`` of the state after substep ``s``: into ``x_buf[slot]``, or the control
+    step's output after the last substep (the counterpart of :func:`read_state`)."""
+    if s < num_substeps - 1:
+        x_buf[slot, i] = v
+    else:
+        x_out[i] = v
+
+
+@wp.func
+def free_root_read(
+    q_in: wp.array(dtype=wp.float32), qd_in: wp.array(dtype=wp.float32),
+    q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32), s: int, si: int, iq: int, idd: int,
+):  # fmt: skip
+    """A FREE root's pose and twist (COM velocity, angular velocity; world frame) at substep ``s``."""
+    X0 = wp.transform(
+        wp.vec3(read_state(q_in, q_buf, s, si, iq + 0), read_state(q_in, q_buf, s, si, iq + 1),
+                read_state(q_in, q_buf, s, si, iq + 2)),
+        wp.quat(read_state(q_in, q_buf, s, si, iq + 3), read_state(q_in, q_buf, s, si, iq + 4),
+                read_state(q_in, q_buf, s, si, iq + 5), read_state(q_in, q_buf, s, si, iq + 6)),
+    )  # fmt: skip
+    V0 = wp.spatial_vector(
+        read_state(qd_in, qd_buf, s, si, idd + 0), read_state(qd_in, qd_buf, s, si, idd + 1),
+        read_state(qd_in, qd_buf, s, si, idd + 2), read_state(qd_in, qd_buf, s, si, idd + 3),
+        read_state(qd_in, qd_buf, s, si, idd + 4), read_state(qd_in, qd_buf, s, si, idd + 5),
+    )  # fmt: skip
+    return X0, V0
+
+
+@wp.func
+def free_root_update(
+    r: Robot, X0: wp.transform, V0: wp.spatial_vector, acc0: wp.spatial_vector, com: wp.vec3, dt: float,
+    q_out: wp.array(dtype=wp.float32), qd_out: wp.array(dtype=wp.float32),
+    q_buf: wp.array2d(dtype=wp.float32), qd_buf: wp.array2d(dtype=wp.float32),
+    s: int, num_substeps: int, so: int, iq: int, idd: int,
+):  # fmt: skip
+    """Semi-implicit Euler of a FREE root at its COM ``com`` (Newton's FREE joint) from its spatial
+    acceleration ``acc0`` about ``com``, stored as the state after substep ``s``."""
+    w0 = wp.spatial_bottom(V0)
+    vc0 = wp.spatial_top(V0)
+    r0 = wp.transform_get_rotation(X0)
+    w_new = w0 + wp.spatial_bottom(acc0) * dt
+    vc_new = vc0 + (wp.spatial_top(acc0) + wp.cross(w0, vc0)) * dt
+    r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))
+    x_new = com + vc_new * dt - wp.quat_rotate(r_new, r.com[0])
+    for i in range(3):
+        write_state(q_out, q_buf, s, num_substeps, so, iq + i, x_new[i])
+        write_state(qd_out, qd_buf, s, num_substeps, so, idd + i, vc_new[i])
+        write_state(qd_out, qd_buf, s, num_substeps, so, idd + 3 + i, w_new[i])
+    for i in range(4):
+        write_state(q_out, q_buf, s, num_substeps, so, iq + 3 + i, r_new[i])
+
+
+@wp.func
+def joint_pose(r: Robot, b: int, Xp: wp.transform, qv: float):
+    """World pose of (one-dof) body ``b`` from its parent's pose ``Xp`` and its coordinate ``qv``."""
+    pf = float(r.prismatic[b])
+    ax = r.axis[b]
+    Xj = wp.transform_multiply(Xp, r.X_p[b])
+    Xq = wp.transform(ax * (qv * pf), wp.quat_from_axis_angle(ax, qv * (1.0 - pf)))
+    return wp.transform_multiply(wp.transform_multiply(Xj, Xq), r.X_c_inv[b])
+
+
+@wp.func
+def joint_motion(r: Robot, b: int, Xp: wp.transform, o: wp.vec3, qv: float, qdv: float, vp: wp.spatial_vector):
+    """Motion subspace (about the origin ``o``), twist and velocity-product acceleration of
+    (one-dof) body ``b``, from its parent's pose ``Xp`` and twist ``vp``: ``(S, v, c)``."""
+    pf = float(r.prismatic[b])
+    rf = 1.0 - pf
+    ax = r.axis[b]
+    Xj = wp.transform_multiply(Xp, r.X_p[b])
+    Rj = wp.transform_get_rotation(Xj)
+    a = wp.quat_rotate(Rj, ax)
+    ra = wp.transform_get_translation(Xj) + wp.quat_rotate(Rj, ax * (qv * pf)) - o
+    Sb = wp.spatial_vector(wp.cross(ra, a) * rf + a * pf, a * rf)
+    vj = Sb * qdv
+    vb = vp + vj
+    return Sb, vb, crm(vb, vj)
+
+
+@wp.func
+def body_rigid(r: Robot, b: int, Xb: wp.transform, o: wp.vec3, vb: wp.spatial_vector):
+    """Spatial inertia about ``o`` and bias force (gravity included) of body ``b`` with pose
+    ``Xb`` and twist ``vb`` (both zero for a massless virtual body): ``(I, p)``."""
+    mb = r.mass[b]
+    R = wp.quat_to_matrix(wp.transform_get_rotation(Xb))
+    cm = wp.transform_point(Xb, r.com[b]) - o
+    Ib = spatial_inertia_at(mb, cm, R @ r.inertia[b] @ wp.transpose(R))
+    fg = r.gravity * mb
+    return Ib, crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg))
+
+
+@wp.func
+def joint_force(r: Robot, b: int, qv: float, qdv: float, act: float, strength: float):
+    """Generalized force of body ``b``'s dof: limits, damping, stiffness and the actuator."""
+    return joint_passive_force(
+        qv, qdv, r.jparam[b, _LOWER], r.jparam[b, _UPPER], r.jparam[b, _LKE], r.jparam[b, _LKD], r.jparam[b, _DAMP],
+        r.jparam[b, _STIFF], r.jparam[b, _REST],
+    ) + act * (r.gear[b] * strength)  # fmt: skip
+
+
+@wp.func
+def joint_articulate(
+    r: Robot, b: int, IA: wp.spatial_matrix, pA: wp.spatial_vector, Sb: wp.spatial_vector, cb: wp.spatial_vector,
+    tau: float, dt_imp: float,
+):  # fmt: skip
+    """The articulated-body step of (one-dof) body ``b`` with articulated inertia ``IA`` and bias
+    force ``pA``: ``(U, u, D^-1, Ia, pa)``, the last two its parent's parts."""
+    Ub = IA @ Sb
+    ub = tau - wp.dot(Sb, pA)
+    Dinv = 1.0 / (wp.dot(Sb, Ub) + r.jparam[b, _ARM] + dt_imp * r.jparam[b, _DAMP])
+    Vb = Ub * Dinv
+    Ia = IA - wp.outer(Ub, Vb)
+    return Ub, ub, Dinv, Ia, pA + Ia @ cb + Vb * ub
+
+
+@wp.func
+def joint_accel(ap: wp.spatial_vector, Sb: wp.spatial_vector, Ub: wp.spatial_vector, ub: float, Dinv: float):
+    """Joint acceleration and spatial acceleration of a body whose parent accelerates by ``ap``
+    (its velocity-product term included): ``(qdd, a)``."""
+    qdd = Dinv * (ub - wp.dot(Ub, ap))
+    return qdd, ap + Sb * qdd
+
+
+# ---------------------------------------------------------------------------------------------
 # the passes (wp.funcs over the scratch arrays; see the module docstring for why no local
 # crosses an iteration)
 
@@ -239,41 +372,18 @@ def _kinematics(
     SV[r.nb, _ACC, w] = wp.spatial_vector()
     first = r.floating  # a FREE root is body 0, set here; a world-attached root's dofs are bodies like the rest
     if r.floating != 0:
-        X[0, w] = wp.transform(
-            wp.vec3(read_state(q_in, q_buf, s, si, w * r.nq + 0), read_state(q_in, q_buf, s, si, w * r.nq + 1),
-                    read_state(q_in, q_buf, s, si, w * r.nq + 2)),
-            wp.quat(read_state(q_in, q_buf, s, si, w * r.nq + 3), read_state(q_in, q_buf, s, si, w * r.nq + 4),
-                    read_state(q_in, q_buf, s, si, w * r.nq + 5), read_state(q_in, q_buf, s, si, w * r.nq + 6)),
-        )  # fmt: skip
-        SV[0, _V, w] = wp.spatial_vector(
-            read_state(qd_in, qd_buf, s, si, w * r.nd + 0), read_state(qd_in, qd_buf, s, si, w * r.nd + 1),
-            read_state(qd_in, qd_buf, s, si, w * r.nd + 2), read_state(qd_in, qd_buf, s, si, w * r.nd + 3),
-            read_state(qd_in, qd_buf, s, si, w * r.nd + 4), read_state(qd_in, qd_buf, s, si, w * r.nd + 5),
-        )  # fmt: skip
+        X0, V0 = free_root_read(q_in, qd_in, q_buf, qd_buf, s, si, w * r.nq, w * r.nd)
+        X[0, w] = X0
+        SV[0, _V, w] = V0
         SV[0, _AB, w] = wp.spatial_vector()
     for b in range(first, r.nb):
-        qv = read_state(q_in, q_buf, s, si, w * r.nq + r.qidx[b])
-        pf = float(r.prismatic[b])
-        ax = r.axis[b]
-        Xj = wp.transform_multiply(X[r.parent[b], w], r.X_p[b])
-        Xq = wp.transform(ax * (qv * pf), wp.quat_from_axis_angle(ax, qv * (1.0 - pf)))
-        X[b, w] = wp.transform_multiply(wp.transform_multiply(Xj, Xq), r.X_c_inv[b])
+        X[b, w] = joint_pose(r, b, X[r.parent[b], w], read_state(q_in, q_buf, s, si, w * r.nq + r.qidx[b]))
     o = wp.transform_point(X[r.origin_body, w], r.com[r.origin_body])
     for b in range(first, r.nb):
         p = r.parent[b]
         qv = read_state(q_in, q_buf, s, si, w * r.nq + r.qidx[b])
         qdv = read_state(qd_in, qd_buf, s, si, w * r.nd + r.didx[b])
-        pf = float(r.prismatic[b])
-        rf = 1.0 - pf
-        ax = r.axis[b]
-        Xj = wp.transform_multiply(X[p, w], r.X_p[b])
-        Rj = wp.transform_get_rotation(Xj)
-        a = wp.quat_rotate(Rj, ax)
-        ra = wp.transform_get_translation(Xj) + wp.quat_rotate(Rj, ax * (qv * pf)) - o
-        Sb = wp.spatial_vector(wp.cross(ra, a) * rf + a * pf, a * rf)
-        vj = Sb * qdv
-        vb = SV[p, _V, w] + vj
-        cb = crm(vb, vj)
+        Sb, vb, cb = joint_motion(r, b, X[p, w], o, qv, qdv, SV[p, _V, w])
         SV[b, _S, w] = Sb
         SV[b, _V, w] = vb
         SV[b, _C, w] = cb
@@ -323,16 +433,10 @@ def _substep(
     o = _kinematics(r, w, s, si, q_in, qd_in, q_buf, qd_buf, X, SV)
     # rigid-body inertias and bias forces (gravity included)
     for b in range(r.nb):
-        mb = r.mass[b]
-        if mb > 0.0:
-            Xb = X[b, w]
-            R = wp.quat_to_matrix(wp.transform_get_rotation(Xb))
-            cm = wp.transform_point(Xb, r.com[b]) - o
-            Ib = spatial_inertia_at(mb, cm, R @ r.inertia[b] @ wp.transpose(R))
-            fg = r.gravity * mb
-            vb = SV[b, _V, w]
+        if r.mass[b] > 0.0:
+            Ib, pb = body_rigid(r, b, X[b, w], o, SV[b, _V, w])
             wp.atomic_add(SM, b, w, Ib)
-            wp.atomic_add(SV, b, _PA, w, crf(vb, Ib @ vb) - wp.spatial_vector(fg, wp.cross(cm, fg)))
+            wp.atomic_add(SV, b, _PA, w, pb)
     # ground contact at every contact point
     for i in range(r.nc):
         cb = r.cbody[i]
@@ -348,70 +452,30 @@ def _substep(
         d = r.didx[b]
         qv = read_state(q_in, q_buf, s, si, w * r.nq + r.qidx[b])
         qdv = read_state(qd_in, qd_buf, s, si, w * r.nd + d)
-        tau = joint_passive_force(
-            qv, qdv, r.jparam[b, _LOWER], r.jparam[b, _UPPER], r.jparam[b, _LKE], r.jparam[b, _LKD], r.jparam[b, _DAMP],
-            r.jparam[b, _STIFF], r.jparam[b, _REST],
-        ) + action[w * r.na + r.aidx[b]] * (r.gear[b] * strength)  # fmt: skip
-        IA = SM[b, w]
-        pA = SV[b, _PA, w]
-        Sb = SV[b, _S, w]
-        Ub = IA @ Sb
-        ub = tau - wp.dot(Sb, pA)
-        Dinv = 1.0 / (wp.dot(Sb, Ub) + r.jparam[b, _ARM] + dt_imp * r.jparam[b, _DAMP])
-        Vb = Ub * Dinv
-        Ia = IA - wp.outer(Ub, Vb)
+        tau = joint_force(r, b, qv, qdv, action[w * r.na + r.aidx[b]], strength)
+        Ub, ub, Dinv, Ia, pa = joint_articulate(r, b, SM[b, w], SV[b, _PA, w], SV[b, _S, w], SV[b, _C, w], tau, dt_imp)
         SV[b, _U, w] = Ub
         SF[b, _UU, w] = ub
         SF[b, _DINV, w] = Dinv
         p = r.parent[b]
         wp.atomic_add(SM, p, w, Ia)
-        wp.atomic_add(SV, p, _PA, w, pA + Ia @ SV[b, _C, w] + Vb * ub)
+        wp.atomic_add(SV, p, _PA, w, pa)
     # accelerations, root to leaves, and semi-implicit Euler of the joints
     if r.floating != 0:
         SV[0, _ACC, w] = solve6(SM[0, w] + r.root_arm[0], -SV[0, _PA, w])
     for b in range(first, r.nb):
-        ap = SV[r.parent[b], _ACC, w] + SV[b, _C, w]
-        qdd = SF[b, _DINV, w] * (SF[b, _UU, w] - wp.dot(SV[b, _U, w], ap))
-        SV[b, _ACC, w] = ap + SV[b, _S, w] * qdd
+        qdd, ab = joint_accel(SV[r.parent[b], _ACC, w] + SV[b, _C, w], SV[b, _S, w], SV[b, _U, w], SF[b, _UU, w],
+                              SF[b, _DINV, w])  # fmt: skip
+        SV[b, _ACC, w] = ab
         iq = w * r.nq + r.qidx[b]
         idd = w * r.nd + r.didx[b]
         qdn = read_state(qd_in, qd_buf, s, si, idd) + qdd * dt
-        qn = read_state(q_in, q_buf, s, si, iq) + qdn * dt
-        if s < num_substeps - 1:
-            q_buf[so, iq] = qn
-            qd_buf[so, idd] = qdn
-        else:
-            q_out[iq] = qn
-            qd_out[idd] = qdn
+        write_state(qd_out, qd_buf, s, num_substeps, so, idd, qdn)
+        write_state(q_out, q_buf, s, num_substeps, so, iq, read_state(q_in, q_buf, s, si, iq) + qdn * dt)
     if r.floating != 0:
-        # the FREE root at its COM (Newton's FREE joint)
-        acc0 = SV[0, _ACC, w]
-        iq = w * r.nq
-        idd = w * r.nd
-        w0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 3), read_state(qd_in, qd_buf, s, si, idd + 4),
-                     read_state(qd_in, qd_buf, s, si, idd + 5))  # fmt: skip
-        vc0 = wp.vec3(read_state(qd_in, qd_buf, s, si, idd + 0), read_state(qd_in, qd_buf, s, si, idd + 1),
-                      read_state(qd_in, qd_buf, s, si, idd + 2))  # fmt: skip
-        r0 = wp.quat(read_state(q_in, q_buf, s, si, iq + 3), read_state(q_in, q_buf, s, si, iq + 4),
-                     read_state(q_in, q_buf, s, si, iq + 5), read_state(q_in, q_buf, s, si, iq + 6))  # fmt: skip
-        w_new = w0 + wp.spatial_bottom(acc0) * dt
-        vc_new = vc0 + (wp.spatial_top(acc0) + wp.cross(w0, vc0)) * dt
-        r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))
-        x_new = o + vc_new * dt - wp.quat_rotate(r_new, r.com[0])
-        if s < num_substeps - 1:
-            for i in range(3):
-                q_buf[so, iq + i] = x_new[i]
-                qd_buf[so, idd + i] = vc_new[i]
-                qd_buf[so, idd + 3 + i] = w_new[i]
-            for i in range(4):
-                q_buf[so, iq + 3 + i] = r_new[i]
-        else:
-            for i in range(3):
-                q_out[iq + i] = x_new[i]
-                qd_out[idd + i] = vc_new[i]
-                qd_out[idd + 3 + i] = w_new[i]
-            for i in range(4):
-                q_out[iq + 3 + i] = r_new[i]
+        X0, V0 = free_root_read(q_in, qd_in, q_buf, qd_buf, s, si, w * r.nq, w * r.nd)
+        free_root_update(r, X0, V0, SV[0, _ACC, w], o, dt, q_out, qd_out, q_buf, qd_buf, s, num_substeps, so,
+                         w * r.nq, w * r.nd)  # fmt: skip
 
 
 @wp.func_replay(_substep)  # Warp wants the replay's signature to repeat the function's
