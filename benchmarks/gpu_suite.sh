@@ -45,6 +45,12 @@ export PYTHONPATH=/tmp/site:$PWD OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
 OUT=${OUT:-/tmp/gpu_out}; mkdir -p "$OUT" runs
 what=${1:?usage: gpu_suite.sh throughput|epochs|train ENV SECONDS|study ENV}
 args=()
+median_epochs() {  # median_epochs RUN_DIR...: each training run's median epoch time (from epoch 5)
+  local d
+  for d in "$@"; do
+    python -c "import statistics,sys; v=[float(l.split(',')[1]) for l in open(sys.argv[1])]; print(sys.argv[1].split('/')[-5], 'median epoch (from epoch 5)', round(statistics.median(v[5:]), 4), 'epochs', len(v))" "$d"/logs/*/scalars/epoch_time_s.csv
+  done
+}
 add_policy() {  # add_policy LABEL RUN: "--policy LABEL=runs/RUN_s0/...,runs/RUN_s1/..." onto args, if any
   local ps; ps=$(ls runs/"$2"_s*/checkpoints/best_policy.pt 2>/dev/null | paste -sd, -)
   [ -n "$ps" ] && args+=(--policy "$1=$ps")
@@ -72,9 +78,7 @@ case "$what" in
     C="--env ant --seed 0 --device cuda:0 --epochs ${EPOCHS:-60} --eval-interval 0 --checkpoint-interval 1000 --progress-bar false"
     timeout 200 python examples/train_shac.py $C --env-kwargs '{"solver": "levels"}' --out "$OUT/e_levels" 2>&1 | tail -2
     timeout 120 python examples/train_shac.py $C --out "$OUT/e_fused" 2>&1 | tail -2
-    for d in "$OUT"/e_levels "$OUT"/e_fused; do
-      python -c "import statistics,sys; v=[float(l.split(',')[1]) for l in open(sys.argv[1])]; print(sys.argv[1], 'median epoch (from epoch 5)', statistics.median(v[5:]), 'epochs', len(v))" "$d"/logs/*/scalars/epoch_time_s.csv
-    done
+    median_epochs "$OUT"/e_levels "$OUT"/e_fused
     rm -rf "$OUT"/e_*/checkpoints; tar czf "$OUT/levels_runs.tar.gz" -C "$OUT" e_levels e_fused && rm -rf "$OUT"/e_levels "$OUT"/e_fused
     timeout 200 python -m pytest -q -m gpu tests -p no:cacheprovider -k "levels" 2>&1 | tail -3
     timeout 120 python benchmarks/env_throughput.py --envs ant humanoid --solvers levels fused --num-envs 64 \
@@ -87,9 +91,7 @@ case "$what" in
         --out "$OUT/e_levels_b$B" > /dev/null 2>&1
     done
     [ "${FUSED:-1}" = 1 ] && timeout 120 python examples/train_shac.py $C --out "$OUT/e_fused" > /dev/null 2>&1
-    for d in "$OUT"/e_*; do
-      python -c "import statistics,sys; v=[float(l.split(',')[1]) for l in open(sys.argv[1])]; print(sys.argv[1].split('/')[-5], 'median epoch (from epoch 5)', round(statistics.median(v[5:]), 4), 'epochs', len(v))" "$d"/logs/*/scalars/epoch_time_s.csv
-    done
+    median_epochs "$OUT"/e_*
     rm -rf "$OUT"/e_*/checkpoints; tar czf "$OUT/levels_blocks_runs.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d e_*) && rm -rf "$OUT"/e_* ;;
   fused)  # issue 3: the fused solver at 64..4096 worlds (cold start, throughput, kernel times), then the GPU tests
     timeout 120 python benchmarks/first_step_time.py --envs ant humanoid --device cuda:0 2>&1 | grep -v -i warn \

@@ -37,22 +37,16 @@ def main(argv: list[str] | None = None) -> None:
     os.environ["WARP_CACHE_PATH"] = os.path.abspath(args.cache)  # read when Warp initialises, below
     import warp as wp
 
+    import torchrl_shac.envs.levels as levels
+    import torchrl_shac.envs.table as table
     from torchrl_shac.envs import make_env
     from torchrl_shac.envs.fused import kernel_module
 
-    if args.table:
-        import torchrl_shac.envs.table as table
-
+    # the table-driven and level-parallel solvers: one module each, for every robot
+    for module in [m for m, on in ((table, args.table), (levels, args.levels)) if on]:
         t0 = time.perf_counter()
-        wp.compile_aot_module(table, arch=args.arch, use_ptx=False, module_dir=None)
-        print(json.dumps({"module": table.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
-
-    if args.levels:
-        import torchrl_shac.envs.levels as levels
-
-        t0 = time.perf_counter()
-        wp.compile_aot_module(levels, arch=args.arch, use_ptx=False, module_dir=None)
-        print(json.dumps({"module": levels.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
+        wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
+        print(json.dumps({"module": module.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
 
     for name in args.envs:
         env = make_env(name, num_envs=1, seed=0, solver="fused")
