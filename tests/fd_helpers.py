@@ -22,6 +22,31 @@ def make_test_env(name: str, num_envs: int = 2, **kw):
     return make_env(name, num_envs=num_envs, device="cpu", **kw)
 
 
+def solver_pair(env, classes, substeps: int, implicit: bool = True):
+    """One solver of each class in ``classes`` for ``env``'s robot, worlds and gear, with ``substeps``
+    substeps per control step of the same length."""
+    kw = dict(num_envs=env.num_envs, device="cpu", substeps=substeps, frame_dt=env.sim.dt * substeps, gear=env.gear,
+              act_offset=env.sim.act_offset, implicit_contact=implicit)  # fmt: skip
+    return tuple(cls(env.sim.template, **kw) for cls in classes)
+
+
+def settled_rollout_gradients(name: str, solver: str, steps: int, settle: int) -> list[torch.Tensor]:
+    """Gradients of a short rollout's return (2 worlds, random actions after ``settle`` zero-action
+    steps onto the ground) w.r.t. the actions, the initial ``joint_q`` and every physics parameter."""
+    env = make_test_env(name, num_envs=2, solver=solver)
+    td = env.reset()
+    with torch.no_grad():
+        for _ in range(settle):
+            td["action"] = torch.zeros(2, env.action_dim)
+            td = env.step_and_maybe_reset(td)[1]
+    q0 = td["state", "joint_q"].clone().requires_grad_(True)
+    params = {k: td["params", k].clone().requires_grad_(True) for k in env.param_keys}
+    actions = torch.rand(steps, 2, env.action_dim, generator=torch.Generator().manual_seed(2)) * 2 - 1
+    actions.requires_grad_(True)
+    rollout_return(env, td, actions, state={"joint_q": q0}, params=params).backward()
+    return [actions.grad, q0.grad, *(params[k].grad for k in env.param_keys)]
+
+
 def contact_forces_in_the_ground(name: str, solvers: tuple[str, str], num_envs: int = 3, drop: float = 0.3):
     """Per-body ground wrenches ``env.contact_forces`` of one robot on two solvers, from the same
     reset state with the root lowered by ``drop`` (feet into the ground)."""

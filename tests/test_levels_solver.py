@@ -9,17 +9,11 @@ from __future__ import annotations
 
 import pytest
 import torch
-from fd_helpers import make_test_env, rollout_return
+from fd_helpers import make_test_env, settled_rollout_gradients, solver_pair
 from test_fused_solver import _run
 
 from torchrl_shac.envs.levels import LevelArticulatedSim, LevelTables
 from torchrl_shac.envs.table import RobotTables, TableArticulatedSim
-
-
-def _sims(env, substeps: int, implicit: bool = True):
-    kw = dict(num_envs=env.num_envs, device="cpu", substeps=substeps, frame_dt=env.sim.dt * substeps, gear=env.gear,
-              act_offset=env.sim.act_offset, implicit_contact=implicit)  # fmt: skip
-    return TableArticulatedSim(env.sim.template, **kw), LevelArticulatedSim(env.sim.template, **kw)
 
 
 @pytest.mark.parametrize("name, implicit", [("ant", True), ("ant", False), ("humanoid", True), ("hopper", True),
@@ -31,7 +25,7 @@ def test_same_states_as_table(name, implicit):
     params = {k: td["params", k] for k in env.param_keys}
     steps = 6
     actions = torch.rand(steps, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
-    table, levels = _sims(env, env.sim.substeps, implicit)
+    table, levels = solver_pair(env, (TableArticulatedSim, LevelArticulatedSim), env.sim.substeps, implicit)
     qa, qda = _run(table, actions, q, qd, params)
     qb, qdb = _run(levels, actions, q, qd, params)
     assert (qa - q).abs().max() > 1e-2  # it moved
@@ -43,20 +37,7 @@ def test_same_states_as_table(name, implicit):
 def test_same_gradients_as_table(name, steps, rtol):
     """Gradients of a short rollout's return w.r.t. the actions, the initial state and every
     physics parameter (in contact), through the tape of the level solver's launches."""
-    grads = []
-    for solver in ("table", "levels"):
-        env = make_test_env(name, num_envs=2, solver=solver)
-        td = env.reset()
-        with torch.no_grad():  # settle onto the ground
-            for _ in range(4):
-                td["action"] = torch.zeros(2, env.action_dim)
-                td = env.step_and_maybe_reset(td)[1]
-        q0 = td["state", "joint_q"].clone().requires_grad_(True)
-        params = {k: td["params", k].clone().requires_grad_(True) for k in env.param_keys}
-        actions = torch.rand(steps, 2, env.action_dim, generator=torch.Generator().manual_seed(2)) * 2 - 1
-        actions.requires_grad_(True)
-        rollout_return(env, td, actions, state={"joint_q": q0}, params=params).backward()
-        grads.append([actions.grad, q0.grad, *(params[k].grad for k in env.param_keys)])
+    grads = [settled_rollout_gradients(name, solver, steps, settle=4) for solver in ("table", "levels")]
     for ga, gb in zip(*grads, strict=True):
         assert torch.isfinite(gb).all()
         assert torch.allclose(ga, gb, atol=rtol * float(ga.abs().max()) + 1e-6, rtol=0), (ga, gb)

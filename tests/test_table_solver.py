@@ -12,7 +12,13 @@ import copy
 import numpy as np
 import pytest
 import torch
-from fd_helpers import contact_forces_in_the_ground, make_test_env, rollout_return
+from fd_helpers import (
+    contact_forces_in_the_ground,
+    make_test_env,
+    rollout_return,
+    settled_rollout_gradients,
+    solver_pair,
+)
 from test_fused_solver import _run
 
 from torchrl_shac.envs import make_env
@@ -20,12 +26,6 @@ from torchrl_shac.envs.fused import FusedArticulatedSim
 from torchrl_shac.envs.table import RobotTables, TableArticulatedSim
 
 ROBOTS = ["ant", "humanoid", "hopper", "cheetah"]
-
-
-def _sims(env, substeps: int, implicit: bool = True):
-    kw = dict(num_envs=env.num_envs, device="cpu", substeps=substeps, frame_dt=env.sim.dt * substeps, gear=env.gear,
-              act_offset=env.sim.act_offset, implicit_contact=implicit)  # fmt: skip
-    return FusedArticulatedSim(env.sim.template, **kw), TableArticulatedSim(env.sim.template, **kw)
 
 
 @pytest.mark.parametrize("name, implicit", [("ant", True), ("ant", False), ("humanoid", True), ("hopper", True),
@@ -37,7 +37,7 @@ def test_same_states_as_fused(name, implicit):
     params = {k: td["params", k] for k in env.param_keys}
     for substeps, steps in ((1, 40), (env.sim.substeps, 10)):
         actions = torch.rand(steps, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
-        fused, table = _sims(env, substeps, implicit)
+        fused, table = solver_pair(env, (FusedArticulatedSim, TableArticulatedSim), substeps, implicit)
         qa, qda = _run(fused, actions, q, qd, params)
         qb, qdb = _run(table, actions, q, qd, params)
         assert (qa - q).abs().max() > 1e-2  # it moved
@@ -50,20 +50,7 @@ def test_same_gradients_as_fused(name, steps, rtol):
     """Gradients of a short rollout's return w.r.t. the actions, the initial state and every
     physics parameter (in contact). The Humanoid's are the least well conditioned (armatures of
     0.006 beside the torso's mass): its float32 rounding differences grow most over the window."""
-    grads = []
-    for solver in ("fused", "table"):
-        env = make_test_env(name, num_envs=2, solver=solver)
-        td = env.reset()
-        with torch.no_grad():  # settle onto the ground
-            for _ in range(8):
-                td["action"] = torch.zeros(2, env.action_dim)
-                td = env.step_and_maybe_reset(td)[1]
-        q0 = td["state", "joint_q"].clone().requires_grad_(True)
-        params = {k: td["params", k].clone().requires_grad_(True) for k in env.param_keys}
-        actions = (torch.rand(steps, 2, env.action_dim, generator=torch.Generator().manual_seed(2)) * 2 - 1)
-        actions.requires_grad_(True)
-        rollout_return(env, td, actions, state={"joint_q": q0}, params=params).backward()
-        grads.append([actions.grad, q0.grad, *(params[k].grad for k in env.param_keys)])
+    grads = [settled_rollout_gradients(name, solver, steps, settle=8) for solver in ("fused", "table")]
     for ga, gb in zip(*grads, strict=True):
         assert torch.isfinite(gb).all()
         assert torch.allclose(ga, gb, atol=rtol * float(ga.abs().max()) + 1e-6, rtol=0), (ga, gb)
