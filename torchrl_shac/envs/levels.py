@@ -107,7 +107,6 @@ class LevelTables:
     def __init__(self, t: RobotTables) -> None:
         nb = t.nb
         parent = t.parent
-        self.nb = nb
         root = set(range(t.origin_body + 1))
         for b in range(1, t.origin_body + 1):
             if parent[b] != b - 1:
@@ -192,9 +191,15 @@ class Step:
 
 
 @wp.func
+def _slot_in(st: Step, s: int):
+    """The buffer slot holding the state substep ``s`` starts from (for ``s > 0``)."""
+    return (s + st.num_slots - 1) % st.num_slots
+
+
+@wp.func
 def _state(x_in: wp.array(dtype=wp.float32), x_buf: wp.array2d(dtype=wp.float32), st: Step, s: int, i: int):
     """Entry ``i`` of the state substep ``s`` starts from."""
-    return read_state(x_in, x_buf, s, (s + st.num_slots - 1) % st.num_slots, i)
+    return read_state(x_in, x_buf, s, _slot_in(st, s), i)
 
 
 @wp.func
@@ -328,8 +333,7 @@ def _root_frames(
     ``s`` starts from, and the solve frame's origin ``O[t, w]`` (the real root body's COM)."""
     _world_rows(r, w, t, X, SV, SM)
     if r.floating != 0:
-        X0, V0 = free_root_read(st.q_in, st.qd_in, st.q_buf, st.qd_buf, s, (s + st.num_slots - 1) % st.num_slots,
-                                w * r.nq, w * r.nd)  # fmt: skip
+        X0, V0 = free_root_read(st.q_in, st.qd_in, st.q_buf, st.qd_buf, s, _slot_in(st, s), w * r.nq, w * r.nd)
         X[t, 0, w] = X0
         SV[t, _V, 0, w] = V0
         SV[t, _AB, 0, w] = wp.spatial_vector()
@@ -409,8 +413,7 @@ def levels_root_kernel(
         IA, pA = _articulated(r, lv, 0, w, t, SV, SM)
         acc0 = solve6(IA + root_arm[0], -pA)
         SV[t, _ACC, 0, w] = acc0
-        X0, V0 = free_root_read(st.q_in, st.qd_in, st.q_buf, st.qd_buf, s, (s + st.num_slots - 1) % st.num_slots,
-                                w * r.nq, w * r.nd)  # fmt: skip
+        X0, V0 = free_root_read(st.q_in, st.qd_in, st.q_buf, st.qd_buf, s, _slot_in(st, s), w * r.nq, w * r.nd)
         free_root_update(r, X0, V0, acc0, O[t, w], st.dt, st.q_out, st.qd_out, st.q_buf, st.qd_buf, s,
                          st.num_substeps, s % st.num_slots, w * r.nq, w * r.nd)  # fmt: skip
     else:
