@@ -4,6 +4,7 @@
     python benchmarks/precompile_cuda.py --envs ant humanoid --fast-math on --cache .warp-cache-fm
     python benchmarks/precompile_cuda.py --table --envs --cache .warp-cache   # the table solver's one module
     python benchmarks/precompile_cuda.py --levels --envs --cache .warp-cache  # the level solver's one module
+    python benchmarks/precompile_cuda.py --levels --envs --block-dims 32 64 0 --cache .warp-cache  # per block size
 
 On a GPU machine, ``export WARP_CACHE_PATH=$PWD/.warp-cache`` then finds the generated modules
 compiled (an sm_90 cubin each) instead of spending minutes in NVRTC on the first step. The module
@@ -43,10 +44,14 @@ def main(argv: list[str] | None = None) -> None:
     from torchrl_shac.envs.fused import kernel_module
 
     # the table-driven and level-parallel solvers: one module each, for every robot
+    # (a module per block size: Warp hashes a launch's block_dim into the module it loads)
     for module in [m for m, on in ((table, args.table), (levels, args.levels)) if on]:
-        t0 = time.perf_counter()
-        wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
-        print(json.dumps({"module": module.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
+        for block_dim in args.block_dims:
+            wp.set_module_options({"block_dim": block_dim or 256}, module=module)
+            t0 = time.perf_counter()
+            wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
+            print(json.dumps({"module": module.__name__, "block_dim": block_dim or 256,
+                              "compile_s": time.perf_counter() - t0}), flush=True)
 
     for name in args.envs:
         env = make_env(name, num_envs=1, seed=0, solver="fused")
