@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--kernel-times", action="store_true",
                    help="on CUDA, also record the GPU time per control step of each Warp kernel")
     p.add_argument("--block-dims", nargs="+", type=int, default=None,
-                   help="CUDA block sizes of the fused solver's kernel to compare (0: Warp's default 256, the "
+                   help="CUDA block sizes of the fused, table or level solver to compare (0: Warp's default 256, the "
                         "default build's module; default: that one only); precompile them with "
                         "benchmarks/precompile_cuda.py --block-dims")
     p.add_argument("--fast-math", action="store_true",
@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for name in args.envs:
         supported = getattr(get_env_class(name), "solvers", None)
         for solver in [s for s in args.solvers if s in supported] if supported else [None]:
-            blocks = [b or None for b in args.block_dims or [0]] if solver in ("fused", "table") else [None]
+            blocks = [b or None for b in args.block_dims or [0]] if solver in ("fused", "table", "levels") else [None]
             maths = [False, True] if solver == "fused" and args.fast_math else [False]
             cases += [(name, solver, b, fm, n) for b in blocks for fm in maths for n in args.num_envs]
     for name, solver, block_dim, fast_math, n in cases:
