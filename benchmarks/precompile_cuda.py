@@ -30,7 +30,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--arch", type=int, default=90)
     p.add_argument("--cache", default=".warp-cache", help="Warp kernel cache directory to compile into")
     p.add_argument("--block-dims", nargs="+", type=int, default=[0],
-                   help="CUDA block sizes to compile for (0: Warp's default, 256; a module per size)")
+                   help="CUDA block sizes to compile for (0: the solver's default, 256, or 8 for the "
+                        "level solver; a module per size)")
     p.add_argument("--fast-math", choices=["off", "on", "both"], default="off",
                    help="compile the default build, the --use_fast_math build "
                         "(solver_options={'fast_math': True}), or both")
@@ -46,11 +47,12 @@ def main(argv: list[str] | None = None) -> None:
     # the table-driven and level-parallel solvers: one module each, for every robot
     # (a module per block size: Warp hashes a launch's block_dim into the module it loads)
     for module in [m for m, on in ((table, args.table), (levels, args.levels)) if on]:
+        default = levels.LevelArticulatedSim.DEFAULT_BLOCK_DIM if module is levels else 256
         for block_dim in args.block_dims:
-            wp.set_module_options({"block_dim": block_dim or 256}, module=module)
+            wp.set_module_options({"block_dim": block_dim or default}, module=module)
             t0 = time.perf_counter()
             wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
-            print(json.dumps({"module": module.__name__, "block_dim": block_dim or 256,
+            print(json.dumps({"module": module.__name__, "block_dim": block_dim or default,
                               "compile_s": time.perf_counter() - t0}), flush=True)
 
     for name in args.envs:

@@ -71,6 +71,16 @@ def test_block_dim_does_not_change_the_results(name, block_dim):
     assert torch.equal(r_b, r) and torch.equal(g_b, g)
 
 
+def test_levels_block_dim_does_not_change_the_results():
+    # the level solver's default 8 threads per block against Warp's 256: a thread's work is the same,
+    # only the grouping of a launch's threads into blocks changes, so the results are bit-identical
+    start = make_env("ant", num_envs=4, device="cpu", seed=0).reset()
+    runs = [_reward_and_action_gradient(make_env("ant", num_envs=4, device="cuda:0", seed=0, solver="levels",
+                                                 solver_options=options), start)
+            for options in ({}, {"block_dim": 256})]  # fmt: skip
+    assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
+
+
 @pytest.mark.parametrize("solver", ["table", "levels"])
 @pytest.mark.parametrize("name", ["ant", "humanoid"])
 def test_table_and_levels_solvers_match_the_fused_solver_on_cuda(name, solver):

@@ -10,10 +10,12 @@ multiprocessors); here a launch runs the bodies of one level of every world at o
 chain is as long as the tree is deep. What it costs instead is launches: on a GPU, a short
 launch replayed from a CUDA graph costs a few microseconds (``benchmarks/graph_node_latency.py``),
 so this solver is meant for CUDA graphs (the SHAC trainer's window graph); eagerly, the host's
-launch cost dominates. **Measured on an H100 it is slower than the fused solver** (Ant SHAC epoch
-0.288 s against 0.127 s with the window graph; docs/solvers.md, *The level-parallel solver*): a
-launch whose threads fill several warps of a multiprocessor costs far more than the launch itself,
-so it is kept as an exact, deterministic alternative while its memory layout is worked on.
+launch cost dominates. A launch whose threads fill several warps of one multiprocessor costs far
+more than the launch itself, so its blocks are small (8 threads by default, one partly filled warp
+per multiprocessor). **Measured on an H100, that makes it the fastest solver for the Ant's SHAC
+epoch** (0.117 s against the fused solver's 0.129 s with the window graph, where Warp's 256-thread
+blocks took 0.29 s; docs/solvers.md, *The level-parallel solver*). The fused solver stays the CUDA
+default until a whole training run and the Humanoid are measured with it.
 
 **The passes of a substep.** Bodies are grouped by *level*: level 0 is the *root group* (the FREE
 root, or the virtual bodies of a world-attached root's dofs up to the real root body), level
@@ -460,11 +462,17 @@ class LevelArticulatedSim(TableArticulatedSim):
     CUDA graphs: a control step is tens (Ant) to hundreds (Humanoid) of launches.
 
     Keyword Args:
-        block_dim: CUDA threads per block of every launch (``None``: Warp's 256; ignored on the CPU).
+        block_dim: CUDA threads per block of every launch (``None``: :attr:`DEFAULT_BLOCK_DIM`, 8;
+            ignored on the CPU). Small blocks spread a launch's warps over many multiprocessors:
+            Ant SHAC epochs on an H100 took 0.117 s at 8, 0.120 s at 16, 0.138 s at 32 and 0.29 s
+            at Warp's 256 (docs/benchmarks.md, session 20).
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
     name = "levels"
+    #: CUDA threads per block when ``block_dim`` is ``None`` (the fastest of 8, 16, 32 and 256
+    #: measured on an H100, Ant SHAC epochs with the window graph; smaller sizes not measured)
+    DEFAULT_BLOCK_DIM = 8
 
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
         super().__init__(template, block_dim=block_dim, **kwargs)
@@ -528,7 +536,7 @@ class LevelArticulatedSim(TableArticulatedSim):
         st.num_substeps, st.num_slots = self.substeps, qb.shape[0]
         st.dt, st.implicit = self.dt, int(self.implicit_contact)
         r, lv, lt, n, dev = self._robot, self._levels, self.levels, self.num_envs, self.device
-        bd = self.block_dim or 256
+        bd = self.block_dim or self.DEFAULT_BLOCK_DIM
         wp.launch(levels_first_root_kernel, dim=n, inputs=[r, lv, st, X, SV, SM, O], device=dev, block_dim=bd)
         for off, cnt in lt.down:
             wp.launch(levels_first_level_kernel, dim=(cnt, n), inputs=[r, lv, st, off, X, SV, SM, SF, O],
