@@ -465,7 +465,7 @@ class LevelArticulatedSim(TableArticulatedSim):
         block_dim: CUDA threads per block of every launch (``None``: :attr:`DEFAULT_BLOCK_DIM`, 8;
             ignored on the CPU). Small blocks spread a launch's warps over many multiprocessors:
             Ant SHAC epochs on an H100 took 0.117 s at 8, 0.120 s at 16, 0.138 s at 32 and 0.29 s
-            at Warp's 256 (docs/benchmarks.md, session 20).
+            at Warp's 256 (docs/benchmarks.md, sessions 19-20).
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
