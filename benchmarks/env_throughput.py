@@ -118,8 +118,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--kernel-times", action="store_true",
                    help="on CUDA, also record the GPU time per control step of each Warp kernel")
     p.add_argument("--block-dims", nargs="+", type=int, default=None,
-                   help="CUDA block sizes of the fused, table or level solver to compare (0: Warp's default 256, the "
-                        "default build's module; default: that one only); precompile them with "
+                   help="CUDA block sizes of the fused, table or level solver to compare (0: the solver's "
+                        "default, Warp's 256 or the level solver's 8; default: that one only); precompile them with "
                         "benchmarks/precompile_cuda.py --block-dims")
     p.add_argument("--fast-math", action="store_true",
                    help="also measure the fused solver's kernel built with NVRTC's --use_fast_math (rows marked 'fm')")
