@@ -404,7 +404,7 @@ def levels_up_kernel(
 
 @wp.kernel
 def levels_root_kernel(
-    r: Robot, lv: Levels, st: Step, t: int, tn: int, s: int, root_arm: wp.array(dtype=wp.spatial_matrix),
+    r: Robot, lv: Levels, st: Step, t: int, tn: int, s: int,
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
     SM: wp.array4d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32), O: wp.array2d(dtype=wp.vec3),
 ):  # fmt: skip
@@ -413,7 +413,7 @@ def levels_root_kernel(
     w = wp.tid()
     if r.floating != 0:
         IA, pA = _articulated(r, lv, 0, w, t, SV, SM)
-        acc0 = solve6(IA + root_arm[0], -pA)
+        acc0 = solve6(IA + r.root_arm[0], -pA)
         SV[t, _ACC, 0, w] = acc0
         X0, V0 = free_root_read(st.q_in, st.qd_in, st.q_buf, st.qd_buf, s, _slot_in(st, s), w * r.nq, w * r.nd)
         free_root_update(r, X0, V0, acc0, O[t, w], st.dt, st.q_out, st.qd_out, st.q_buf, st.qd_buf, s,
@@ -546,7 +546,7 @@ class LevelArticulatedSim(TableArticulatedSim):
             for off, cnt in lt.up:
                 wp.launch(levels_up_kernel, dim=(cnt, n), inputs=[r, lv, st, off, t, s, SV, SM, SF], device=dev,
                           block_dim=bd)  # fmt: skip
-            wp.launch(levels_root_kernel, dim=n, inputs=[r, lv, st, t, tn, s, r.root_arm, X, SV, SM, SF, O],
+            wp.launch(levels_root_kernel, dim=n, inputs=[r, lv, st, t, tn, s, X, SV, SM, SF, O],
                       device=dev, block_dim=bd)  # fmt: skip
             for off, cnt in lt.down:
                 wp.launch(levels_down_kernel, dim=(cnt, n), inputs=[r, lv, st, off, t, tn, s, X, SV, SM, SF, O],
