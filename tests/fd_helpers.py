@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import torch
+import warp as wp
 
 from torchrl_shac.envs import make_env
 
@@ -28,6 +29,32 @@ def solver_pair(env, classes, substeps: int, implicit: bool = True):
     kw = dict(num_envs=env.num_envs, device="cpu", substeps=substeps, frame_dt=env.sim.dt * substeps, gear=env.gear,
               act_offset=env.sim.act_offset, implicit_contact=implicit)  # fmt: skip
     return tuple(cls(env.sim.template, **kw) for cls in classes)
+
+
+def run_steps(sim, actions, q, qd, params):
+    """``sim``'s state after one control step per row of ``actions`` from ``(q, qd)`` (not recorded)."""
+    for a in actions:
+        qo, qdo = torch.empty_like(q), torch.empty_like(qd)
+        sim.simulate(
+            wp.from_torch(a.contiguous().reshape(-1)),
+            wp.from_torch(q.contiguous().reshape(-1)),
+            wp.from_torch(qd.contiguous().reshape(-1)),
+            {k: wp.from_torch(v.contiguous()) for k, v in params.items()},
+            wp.from_torch(qo.reshape(-1)),
+            wp.from_torch(qdo.reshape(-1)),
+            record=False,
+        )
+        q, qd = qo, qdo
+    return q, qd
+
+
+def assert_same_states(sims, actions, q, qd, params):
+    """Two solvers of the same model, stepped from ``(q, qd)`` with the same ``actions``: the robot
+    moves, and both end in the same state to float32 rounding."""
+    (qa, qda), (qb, qdb) = (run_steps(sim, actions, q, qd, params) for sim in sims)
+    assert (qa - q).abs().max() > 1e-2  # it moved
+    assert torch.allclose(qa, qb, atol=1e-5, rtol=0), float((qa - qb).abs().max())
+    assert torch.allclose(qda, qdb, atol=2e-5 * float(qda.abs().max()), rtol=0), float((qda - qdb).abs().max())
 
 
 def settled_rollout_gradients(name: str, solver: str, steps: int, settle: int) -> list[torch.Tensor]:

@@ -15,29 +15,13 @@ import newton
 import numpy as np
 import pytest
 import torch
-import warp as wp
 from fd_helpers import contact_forces_in_the_ground, make_test_env
+from fd_helpers import run_steps as _run
 from torchrl.envs.utils import step_mdp
 
 from torchrl_shac.envs import make_env
 from torchrl_shac.envs.articulation import ArticulatedSim
 from torchrl_shac.envs.fused import FusedArticulatedSim, _cache_dir, _mat33, _vec3, generate_kernel_source
-
-
-def _run(sim, actions, q, qd, params):
-    for a in actions:
-        qo, qdo = torch.empty_like(q), torch.empty_like(qd)
-        sim.simulate(
-            wp.from_torch(a.contiguous().reshape(-1)),
-            wp.from_torch(q.contiguous().reshape(-1)),
-            wp.from_torch(qd.contiguous().reshape(-1)),
-            {k: wp.from_torch(v.contiguous()) for k, v in params.items()},
-            wp.from_torch(qo.reshape(-1)),
-            wp.from_torch(qdo.reshape(-1)),
-            record=False,
-        )
-        q, qd = qo, qdo
-    return q, qd
 
 
 def _pair(env, implicit: bool):

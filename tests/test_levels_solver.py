@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from fd_helpers import make_test_env, settled_rollout_gradients, solver_pair
-from test_fused_solver import _run
+from fd_helpers import assert_same_states, make_test_env, settled_rollout_gradients, solver_pair
 
 from torchrl_shac.envs.levels import LevelArticulatedSim, LevelTables
 from torchrl_shac.envs.table import RobotTables, TableArticulatedSim
@@ -25,12 +24,8 @@ def test_same_states_as_table(name, implicit):
     params = {k: td["params", k] for k in env.param_keys}
     steps = 6
     actions = torch.rand(steps, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
-    table, levels = solver_pair(env, (TableArticulatedSim, LevelArticulatedSim), env.sim.substeps, implicit)
-    qa, qda = _run(table, actions, q, qd, params)
-    qb, qdb = _run(levels, actions, q, qd, params)
-    assert (qa - q).abs().max() > 1e-2  # it moved
-    assert torch.allclose(qa, qb, atol=1e-5, rtol=0), float((qa - qb).abs().max())
-    assert torch.allclose(qda, qdb, atol=2e-5 * float(qda.abs().max()), rtol=0), float((qda - qdb).abs().max())
+    sims = solver_pair(env, (TableArticulatedSim, LevelArticulatedSim), env.sim.substeps, implicit)
+    assert_same_states(sims, actions, q, qd, params)
 
 
 @pytest.mark.parametrize("name, steps, rtol", [("ant", 3, 1e-4), ("humanoid", 2, 1e-2), ("hopper", 3, 1e-4)])

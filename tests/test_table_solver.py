@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 import torch
 from fd_helpers import (
+    assert_same_states,
     contact_forces_in_the_ground,
     make_test_env,
     rollout_return,
     settled_rollout_gradients,
     solver_pair,
 )
-from test_fused_solver import _run
 
 from torchrl_shac.envs import make_env
 from torchrl_shac.envs.fused import FusedArticulatedSim
@@ -37,12 +37,8 @@ def test_same_states_as_fused(name, implicit):
     params = {k: td["params", k] for k in env.param_keys}
     for substeps, steps in ((1, 40), (env.sim.substeps, 10)):
         actions = torch.rand(steps, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
-        fused, table = solver_pair(env, (FusedArticulatedSim, TableArticulatedSim), substeps, implicit)
-        qa, qda = _run(fused, actions, q, qd, params)
-        qb, qdb = _run(table, actions, q, qd, params)
-        assert (qa - q).abs().max() > 1e-2  # it moved
-        assert torch.allclose(qa, qb, atol=1e-5, rtol=0), float((qa - qb).abs().max())
-        assert torch.allclose(qda, qdb, atol=2e-5 * float(qda.abs().max()), rtol=0), float((qda - qdb).abs().max())
+        sims = solver_pair(env, (FusedArticulatedSim, TableArticulatedSim), substeps, implicit)
+        assert_same_states(sims, actions, q, qd, params)
 
 
 @pytest.mark.parametrize("name, steps, rtol", [("ant", 4, 1e-4), ("humanoid", 2, 1e-2), ("cheetah", 4, 1e-4)])
