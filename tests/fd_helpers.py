@@ -74,6 +74,16 @@ def settled_rollout_gradients(name: str, solver: str, steps: int, settle: int) -
     return [actions.grad, q0.grad, *(params[k].grad for k in env.param_keys)]
 
 
+def assert_same_gradients(name: str, solvers: tuple[str, str], steps: int, settle: int, rtol: float) -> None:
+    """:func:`settled_rollout_gradients` of two solvers agree to ``rtol`` of their largest entry,
+    the second's are finite, and those w.r.t. the actions and the initial state are not zero."""
+    grads = [settled_rollout_gradients(name, solver, steps, settle=settle) for solver in solvers]
+    for ga, gb in zip(*grads, strict=True):
+        assert torch.isfinite(gb).all()
+        assert torch.allclose(ga, gb, atol=rtol * float(ga.abs().max()) + 1e-6, rtol=0), (ga, gb)
+    assert grads[1][0].abs().sum() > 0 and grads[1][1].abs().sum() > 0
+
+
 def contact_forces_in_the_ground(name: str, solvers: tuple[str, str], num_envs: int = 3, drop: float = 0.3):
     """Per-body ground wrenches ``env.contact_forces`` of one robot on two solvers, from the same
     reset state with the root lowered by ``drop`` (feet into the ground)."""

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from fd_helpers import assert_same_states, make_test_env, settled_rollout_gradients, solver_pair
+from fd_helpers import assert_same_gradients, assert_same_states, make_test_env, solver_pair
 
 from torchrl_shac.envs.levels import LevelArticulatedSim, LevelTables
 from torchrl_shac.envs.table import RobotTables, TableArticulatedSim
@@ -32,11 +32,7 @@ def test_same_states_as_table(name, implicit):
 def test_same_gradients_as_table(name, steps, rtol):
     """Gradients of a short rollout's return w.r.t. the actions, the initial state and every
     physics parameter (in contact), through the tape of the level solver's launches."""
-    grads = [settled_rollout_gradients(name, solver, steps, settle=4) for solver in ("table", "levels")]
-    for ga, gb in zip(*grads, strict=True):
-        assert torch.isfinite(gb).all()
-        assert torch.allclose(ga, gb, atol=rtol * float(ga.abs().max()) + 1e-6, rtol=0), (ga, gb)
-    assert grads[1][0].abs().sum() > 0 and grads[1][1].abs().sum() > 0
+    assert_same_gradients(name, ("table", "levels"), steps, settle=4, rtol=rtol)
 
 
 def test_recording_does_not_change_the_step():

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import torch
 from fd_helpers import (
+    assert_same_gradients,
     assert_same_states,
     contact_forces_in_the_ground,
     make_test_env,
     rollout_return,
-    settled_rollout_gradients,
     solver_pair,
 )
 
@@ -46,11 +46,7 @@ def test_same_gradients_as_fused(name, steps, rtol):
     """Gradients of a short rollout's return w.r.t. the actions, the initial state and every
     physics parameter (in contact). The Humanoid's are the least well conditioned (armatures of
     0.006 beside the torso's mass): its float32 rounding differences grow most over the window."""
-    grads = [settled_rollout_gradients(name, solver, steps, settle=8) for solver in ("fused", "table")]
-    for ga, gb in zip(*grads, strict=True):
-        assert torch.isfinite(gb).all()
-        assert torch.allclose(ga, gb, atol=rtol * float(ga.abs().max()) + 1e-6, rtol=0), (ga, gb)
-    assert grads[1][0].abs().sum() > 0 and grads[1][1].abs().sum() > 0
+    assert_same_gradients(name, ("fused", "table"), steps, settle=8, rtol=rtol)
 
 
 def test_recording_does_not_change_the_step():
