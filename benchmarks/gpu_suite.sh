@@ -7,7 +7,8 @@
 #   bash benchmarks/gpu_suite.sh table        # issue 4: the table solver on the card: its GPU tests, block sizes, ncu
 #   bash benchmarks/gpu_suite.sh levels       # issue 4: the level-parallel solver: launch cost, Ant epochs vs fused, tests
 #   bash benchmarks/gpu_suite.sh levels_blocks  # issue 4: the level-parallel solver's block size: SHAC epochs vs fused
-#                                             (BLOCKS="4 2 1", ENV=ant, EPOCHS=40, FUSED=1, LIMIT=150 per run)
+#                                             (BLOCKS="4 2 1", ENV=ant, EPOCHS=40, FUSED=1, LIMIT=150 per run,
+#                                             SEGMENTS="true": "true false" adds the thread-per-body variant)
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
 #   bash benchmarks/gpu_suite.sh fastmath     # issue 4: the fused kernel with --use_fast_math: speed, and its GPU test
@@ -86,12 +87,15 @@ case "$what" in
       --raw-only --repeats 3 --device cuda:0 --out "$OUT/tp_levels.json" 2>&1 | grep "^| " ;;
   levels_blocks)  # issue 4: the level-parallel solver's CUDA block size (BLOCKS, default "4 2 1"): SHAC epochs
                   # (window graph on) of ENV (default ant) against the fused solver's (FUSED=0: not that run),
-                  # EPOCHS (default 40) each, LIMIT (default 150) seconds per run
+                  # EPOCHS (default 40) each, LIMIT (default 150) seconds per run; SEGMENTS="true false"
+                  # also runs the thread-per-body variant (solver_options segments=false, e_levels_perbody_b*)
     C="--env ${ENV:-ant} --seed 0 --device cuda:0 --epochs ${EPOCHS:-40} --eval-interval 0 --checkpoint-interval 1000 --progress-bar false"
-    for B in ${BLOCKS:-4 2 1}; do
-      timeout "${LIMIT:-150}" python examples/train_shac.py $C --env-kwargs "{\"solver\": \"levels\", \"solver_options\": {\"block_dim\": $B}}" \
-        --out "$OUT/e_levels_b$B" > /dev/null 2>&1
-    done
+    for S in ${SEGMENTS:-true}; do for B in ${BLOCKS:-4 2 1}; do
+      D="$OUT/e_levels_b$B"; [ "$S" = true ] || D="$OUT/e_levels_perbody_b$B"
+      timeout "${LIMIT:-150}" python examples/train_shac.py $C \
+        --env-kwargs "{\"solver\": \"levels\", \"solver_options\": {\"block_dim\": $B, \"segments\": $S}}" \
+        --out "$D" > /dev/null 2>&1
+    done; done
     [ "${FUSED:-1}" = 1 ] && timeout "${LIMIT:-150}" python examples/train_shac.py $C --out "$OUT/e_fused" > /dev/null 2>&1
     median_epochs "$OUT"/e_*
     rm -rf "$OUT"/e_*/checkpoints; tar czf "$OUT/levels_blocks_runs.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d e_*) && rm -rf "$OUT"/e_* ;;

@@ -57,10 +57,12 @@ def assert_same_states(sims, actions, q, qd, params):
     assert torch.allclose(qda, qdb, atol=2e-5 * float(qda.abs().max()), rtol=0), float((qda - qdb).abs().max())
 
 
-def settled_rollout_gradients(name: str, solver: str, steps: int, settle: int) -> list[torch.Tensor]:
+def settled_rollout_gradients(
+    name: str, solver: str, steps: int, settle: int, solver_options: dict | None = None
+) -> list[torch.Tensor]:
     """Gradients of a short rollout's return (2 worlds, random actions after ``settle`` zero-action
     steps onto the ground) w.r.t. the actions, the initial ``joint_q`` and every physics parameter."""
-    env = make_test_env(name, num_envs=2, solver=solver)
+    env = make_test_env(name, num_envs=2, solver=solver, solver_options=solver_options)
     td = env.reset()
     with torch.no_grad():
         for _ in range(settle):
@@ -74,10 +76,14 @@ def settled_rollout_gradients(name: str, solver: str, steps: int, settle: int) -
     return [actions.grad, q0.grad, *(params[k].grad for k in env.param_keys)]
 
 
-def assert_same_gradients(name: str, solvers: tuple[str, str], steps: int, settle: int, rtol: float) -> None:
-    """:func:`settled_rollout_gradients` of two solvers agree to ``rtol`` of their largest entry,
-    the second's are finite, and those w.r.t. the actions and the initial state are not zero."""
-    grads = [settled_rollout_gradients(name, solver, steps, settle=settle) for solver in solvers]
+def assert_same_gradients(
+    name: str, solvers: tuple[str, str], steps: int, settle: int, rtol: float, options: dict | None = None
+) -> None:
+    """:func:`settled_rollout_gradients` of two solvers (the second with ``solver_options=options``)
+    agree to ``rtol`` of their largest entry, the second's are finite, and those w.r.t. the actions
+    and the initial state are not zero."""
+    grads = [settled_rollout_gradients(name, solver, steps, settle=settle, solver_options=opts)
+             for solver, opts in zip(solvers, (None, options), strict=True)]  # fmt: skip
     for ga, gb in zip(*grads, strict=True):
         assert torch.isfinite(gb).all()
         assert torch.allclose(ga, gb, atol=rtol * float(ga.abs().max()) + 1e-6, rtol=0), (ga, gb)

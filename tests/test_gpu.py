@@ -81,6 +81,17 @@ def test_levels_block_dim_does_not_change_the_results():
     assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
 
 
+@pytest.mark.parametrize("name", ["ant", "humanoid"])
+def test_levels_segments_match_a_thread_per_body(name):
+    # a thread per segment (the default) does each body's arithmetic of a thread per body, in one thread
+    start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
+    runs = [_reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0, solver="levels",
+                                                 solver_options={"segments": s}), start)
+            for s in (True, False)]  # fmt: skip
+    torch.testing.assert_close(runs[0][0], runs[1][0], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(runs[0][1], runs[1][1], rtol=1e-4, atol=1e-5 * runs[1][1].abs().max().item())
+
+
 @pytest.mark.parametrize("solver", ["table", "levels"])
 @pytest.mark.parametrize("name", ["ant", "humanoid"])
 def test_table_and_levels_solvers_match_the_fused_solver_on_cuda(name, solver):

@@ -1,11 +1,14 @@
 """The level-parallel solver (``solver="levels"``) against the table-driven one (CPU).
 
 Both integrate the same model over the same virtual bodies (:class:`~torchrl_shac.envs.table.RobotTables`);
-the level solver spreads each world's substep over a thread per body and a launch per tree level, so
-states and gradients agree to float32 rounding.
+the level solver spreads each world's substep over a thread per segment (a chain of bodies with one
+child each; ``segments=False``: a thread per body) and a launch per segment level, so states and
+gradients agree to float32 rounding.
 """
 
 from __future__ import annotations
+
+import functools
 
 import pytest
 import torch
@@ -15,24 +18,28 @@ from torchrl_shac.envs.levels import LevelArticulatedSim, LevelTables
 from torchrl_shac.envs.table import RobotTables, TableArticulatedSim
 
 
-@pytest.mark.parametrize("name, implicit", [("ant", True), ("ant", False), ("humanoid", True), ("hopper", True),
-                                            ("cheetah", True)])  # fmt: skip
-def test_same_states_as_table(name, implicit):
+@pytest.mark.parametrize("name, implicit, segments", [("ant", True, True), ("ant", False, True), ("ant", True, False),
+                                                      ("humanoid", True, True), ("humanoid", True, False),
+                                                      ("hopper", True, True), ("cheetah", True, True)])  # fmt: skip
+def test_same_states_as_table(name, implicit, segments):
     env = make_test_env(name, num_envs=4)
     td = env.reset()  # stochastic init: feet on or near the ground, random joint angles and rates
     q, qd = td["state", "joint_q"], td["state", "joint_qd"]
     params = {k: td["params", k] for k in env.param_keys}
     steps = 6
     actions = torch.rand(steps, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
-    sims = solver_pair(env, (TableArticulatedSim, LevelArticulatedSim), env.sim.substeps, implicit)
+    levels = functools.partial(LevelArticulatedSim, segments=segments)
+    sims = solver_pair(env, (TableArticulatedSim, levels), env.sim.substeps, implicit)
     assert_same_states(sims, actions, q, qd, params)
 
 
-@pytest.mark.parametrize("name, steps, rtol", [("ant", 3, 1e-4), ("humanoid", 2, 1e-2), ("hopper", 3, 1e-4)])
-def test_same_gradients_as_table(name, steps, rtol):
+@pytest.mark.parametrize("name, steps, rtol, segments", [
+    ("ant", 3, 1e-4, True), ("ant", 3, 1e-4, False), ("humanoid", 2, 1e-2, True), ("hopper", 3, 1e-4, True),
+])  # fmt: skip
+def test_same_gradients_as_table(name, steps, rtol, segments):
     """Gradients of a short rollout's return w.r.t. the actions, the initial state and every
     physics parameter (in contact), through the tape of the level solver's launches."""
-    assert_same_gradients(name, ("table", "levels"), steps, settle=4, rtol=rtol)
+    assert_same_gradients(name, ("table", "levels"), steps, settle=4, rtol=rtol, options={"segments": segments})
 
 
 def test_recording_does_not_change_the_step():
@@ -50,14 +57,34 @@ def test_recording_does_not_change_the_step():
 
 
 def test_level_structure_of_the_ant():
-    env = make_test_env("ant", num_envs=1, solver="levels")
+    env = make_test_env("ant", num_envs=1, solver="levels", solver_options={"segments": False})
     lt = env.sim.levels
     assert lt.level.tolist() == [0, 1, 2, 1, 2, 1, 2, 1, 2]  # torso, then hip and ankle of each leg
     assert lt.height.tolist() == [2, 1, 0, 1, 0, 1, 0, 1, 0]
+    assert lt.segments == [[b] for b in range(1, 9)]  # a segment per body
     assert [c for _, c in lt.down] == [4, 4] and [c for _, c in lt.up] == [4]  # the hips' up pass
     assert sorted(lt.children[0].tolist()) == [1, 3, 5, 7]
     # first substep's kinematics (root + 2 levels), then per substep: up (hips), root, down (2 levels)
     assert env.sim.launches_per_step == 3 + env.sim.substeps * 4
+
+
+@pytest.mark.parametrize("name, segments, down, up, per_substep", [
+    ("ant", [[1, 2], [3, 4], [5, 6], [7, 8]], [4], [], 2),  # a leg per thread: root, then one down launch
+    # abdomen (2 virtual bodies + pelvis), two legs (hip 3, knee, ankle 2), two arms (shoulder 2, elbow)
+    ("humanoid", [[1, 2, 3], [4, 5, 6, 7, 8, 9], [10, 11, 12, 13, 14, 15], [16, 17, 18], [19, 20, 21]],
+     [3, 2], [1], 4),
+])  # fmt: skip
+def test_segment_structure(name, segments, down, up, per_substep):
+    env = make_test_env(name, num_envs=1, solver="levels")
+    lt = env.sim.levels
+    assert lt.segments == segments
+    assert [c for _, c in lt.down] == down and [c for _, c in lt.up] == up
+    assert env.sim.launches_per_step == 1 + len(down) + env.sim.substeps * per_substep
+
+
+def test_segments_must_be_a_bool():
+    with pytest.raises(TypeError, match="segments must be True or False"):
+        make_test_env("ant", num_envs=1, solver="levels", solver_options={"segments": "yes"})
 
 
 def test_too_many_children_is_refused():

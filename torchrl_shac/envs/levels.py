@@ -1,49 +1,58 @@
-"""A level-parallel, differentiable articulated-body solver: a thread per body, a launch per tree level.
+"""A level-parallel, differentiable articulated-body solver: a thread per segment, a launch per level.
 
 :class:`LevelArticulatedSim` integrates the model of the table-driven solver
 (:mod:`torchrl_shac.envs.table`: the same :class:`~torchrl_shac.envs.table.RobotTables`, the
 articulated-body algorithm in world-aligned coordinates about the root's centre of mass, dflex's
 penalty contact, semi-implicit Euler) with the work of one world **spread over threads**: one
-thread per (body, world), and one launch per tree level and pass. The one-thread-per-world
-kernels are a long dependent chain per world (64 worlds are two warps of a GPU with 132
-multiprocessors); here a launch runs the bodies of one level of every world at once, and the
-chain is as long as the tree is deep. What it costs instead is launches: on a GPU, a short
-launch replayed from a CUDA graph costs a few microseconds (``benchmarks/graph_node_latency.py``),
-so this solver is meant for CUDA graphs (the SHAC trainer's window graph); eagerly, the host's
-launch cost dominates. A launch whose threads fill several warps of one multiprocessor costs far
-more than the launch itself, so its blocks are small (8 threads by default, one partly filled warp
-per multiprocessor). **Measured on an H100, that makes it the fastest solver for the Ant's SHAC
-epoch** (0.117 s against the fused solver's 0.129 s with the window graph, where Warp's 256-thread
-blocks took 0.29 s; docs/solvers.md, *The level-parallel solver*). The fused solver stays the CUDA
-default until a whole training run and the Humanoid are measured with it.
+thread per (segment, world), and one launch per segment level and pass. A *segment* is a chain of
+bodies whose bodies, but the last, have one child each: an Ant's leg (hip, ankle), a Humanoid's
+leg (three virtual bodies of the hip, knee, two of the ankle). The one-thread-per-world kernels
+are a long dependent chain per world (64 worlds are two warps of a GPU with 132
+multiprocessors); here a launch runs the segments of one level of every world at once, and the
+chain of launches is as long as the tree has segment levels. What it costs instead is launches:
+on a GPU, a short launch replayed from a CUDA graph costs a few microseconds
+(``benchmarks/graph_node_latency.py``), so this solver is meant for CUDA graphs (the SHAC
+trainer's window graph); eagerly, the host's launch cost dominates. A launch whose threads fill
+several warps of one multiprocessor costs far more than the launch itself, so its blocks are
+small (8 threads by default, one partly filled warp per multiprocessor). **Measured on an H100
+with a thread per body** (``segments=False``, 67 launches per Ant control step instead of 34),
+it was already the fastest solver for the Ant's SHAC epoch (0.117 s against the fused solver's
+0.129 s with the window graph, where Warp's 256-thread blocks took 0.29 s; docs/solvers.md, *The
+level-parallel solver*). The fused solver stays the CUDA default until a whole training run and
+the Humanoid are measured with it.
 
 **The passes of a substep.** Bodies are grouped by *level*: level 0 is the *root group* (the FREE
 root, or the virtual bodies of a world-attached root's dofs up to the real root body), level
-``k`` the bodies ``k`` joints below it. Per substep:
+``k`` the bodies ``k`` joints below it; segments by the level of their first body's parent
+segment plus one. Per substep:
 
-1. **Up** (one launch per *height* 1, 2, ... below the root group, leaves to root): a body adds
-   its children's articulated inertias and bias forces to its own (rigid inertia, bias force and
-   contact terms) and forms its ``U = I^A S``, ``D^-1`` and ``u``, and the parts its parent gets.
-   The children's parts are read from their rows, not added atomically, so the result does not
-   depend on the order in which threads run (it is deterministic).
+1. **Up** (one launch per segment *height* 1, 2, ..., leaves to root, for the segments that do
+   not end in a leaf): bottom to top along its segment, a body adds its children's articulated
+   inertias and bias forces to its own (rigid inertia, bias force and contact terms) and forms its
+   ``U = I^A S``, ``D^-1`` and ``u``, and the parts its parent gets. The children's parts are
+   read from their rows, not added atomically, so the result does not depend on the order in
+   which threads run (it is deterministic).
 2. **Root** (one launch, a thread per world): the root group's articulated inertias, its solve
    (a 6x6 solve for a FREE root), its accelerations and semi-implicit Euler update, and its
    kinematics, inertias and contacts for the next substep.
-3. **Down** (one launch per level 1, 2, ...): a body's joint acceleration from its parent's
-   spatial acceleration, the semi-implicit Euler update of its dof, then its kinematics (pose,
-   motion subspace, twist, velocity-product acceleration) for the next substep, its rigid
-   inertia, bias force and contacts, and, for a leaf, its up pass of the next substep.
+3. **Down** (one launch per segment level 1, 2, ...): top to bottom along its segment, a body's
+   joint acceleration from its parent's spatial acceleration, the semi-implicit Euler update of
+   its dof, then its kinematics (pose, motion subspace, twist, velocity-product acceleration) for
+   the next substep, its rigid inertia, bias force and contacts; then, for a segment ending in a
+   leaf, its up pass of the next substep.
 
-So a substep is ``(heights - 1) + 1 + (levels - 1)`` launches (Ant: 4; Humanoid: 18), and a
-control step adds one launch per level for the first substep's kinematics.
+So a substep is ``(segment heights - 1) + 1 + segment levels`` launches (Ant: 2; Humanoid: 4;
+with a segment per body, ``segments=False``: 4 and 18), and a control step adds one launch per
+segment level for the first substep's kinematics.
 
 **Differentiation.** Every launch is recorded on the env's ``wp.Tape``. While recording, each
 substep's intermediates have a row of their own (a fresh ``[substeps, ...]`` set per control
 step), so that no launch overwrites what an earlier launch's adjoint reads; without recording
 two rows alternate. Inside a thread, no local crosses a dynamic loop (the table solver's rule:
-the contact points and the root group's chain are loops over array rows, with atomic adds only
-into the thread's own rows), and the children's sums are unrolled loops. Gradients reach the
-action, the incoming state and the per-world parameters.
+a segment's bodies, the contact points and the root group's chain are loops over array rows, a
+body's dof read back from the state buffer it was written to, with atomic adds only into the
+thread's own rows), and the children's sums are unrolled loops. Gradients reach the action, the
+incoming state and the per-world parameters.
 """
 
 from __future__ import annotations
@@ -95,18 +104,31 @@ _NSF = 2
 class LevelTables:
     """The level structure of a :class:`~torchrl_shac.envs.table.RobotTables` robot (host arrays).
 
+    Outside the root group, the bodies are cut into *segments*: chains whose bodies, but the
+    last, have one child each (the next). A segment is walked by one thread, top to bottom in the
+    down pass and bottom to top in the up pass, so a launch covers one *segment level*.
+
+    Args:
+        t: the robot's tables.
+        segments: ``True`` (the default) for maximal chains (each virtual body of a multi-dof joint,
+            and a body with a single child, joins the segment above it); ``False`` for a segment
+            per body (a thread per body and a launch per body level).
+
     Attributes:
         level: per virtual body, 0 for the root group (the virtual bodies ``0..origin_body``),
             else the number of joints below it.
         height: per virtual body, 0 for a leaf, else one more than its highest child.
         children: ``[nb, MAX_CHILDREN]`` child indices, padded with ``nb`` (the world row, whose
             parts are zero).
-        down: the bodies of level ``k`` (``k >= 1``) for each down launch, as ``(offset, count)``
+        segments: the bodies of each segment, top to bottom.
+        seg_level: per segment, one more than its parent segment's (the root group is 0).
+        seg_height: per segment, 0 if it ends in a leaf, else one more than its highest child segment.
+        down: the segments of level ``k`` (``k >= 1``) for each down launch, as ``(offset, count)``
             into ``order``.
-        up: the non-leaf bodies of height ``h`` outside the root group, for each up launch.
+        up: the segments of height ``h >= 1`` (not ending in a leaf) for each up launch.
     """
 
-    def __init__(self, t: RobotTables) -> None:
+    def __init__(self, t: RobotTables, *, segments: bool = True) -> None:
         nb = t.nb
         parent = t.parent
         root = set(range(t.origin_body + 1))
@@ -131,20 +153,47 @@ class LevelTables:
             if children[b]:
                 height[b] = 1 + max(height[c] for c in children[b])
         self.level, self.height = level, height
-        self.leaf = np.array([int(not children[b]) for b in range(nb)], dtype=np.int32)
+        # segments: a body starts one unless it is the only child of a body outside the root group
+        seg_of = np.full(nb, -1, dtype=np.int64)
+        self.segments: list[list[int]] = []
+        for b in range(nb):  # parents come before their children
+            if b in root:
+                continue
+            p = parent[b]
+            if segments and p not in root and len(children[p]) == 1:
+                seg_of[b] = seg_of[p]
+                self.segments[seg_of[b]].append(b)
+            else:
+                seg_of[b] = len(self.segments)
+                self.segments.append([b])
+        ns = len(self.segments)
+        seg_level = np.zeros(ns, dtype=np.int32)
+        for g, bodies in enumerate(self.segments):  # parent segments come first
+            p = parent[bodies[0]]
+            seg_level[g] = 1 if p in root else seg_level[seg_of[p]] + 1
+        seg_height = np.zeros(ns, dtype=np.int32)
+        for g in reversed(range(ns)):
+            below = [seg_height[seg_of[c]] for c in children[self.segments[g][-1]]]
+            seg_height[g] = 1 + max(below) if below else 0
+        self.seg_level, self.seg_height = seg_level, seg_height
         order: list[int] = []
         self.down: list[tuple[int, int]] = []
-        for k in range(1, int(level.max()) + 1):
-            bodies = [b for b in range(nb) if level[b] == k]
-            self.down.append((len(order), len(bodies)))
-            order += bodies
+        for k in range(1, int(seg_level.max(initial=0)) + 1):
+            segs = [g for g in range(ns) if seg_level[g] == k]
+            self.down.append((len(order), len(segs)))
+            order += segs
         self.up: list[tuple[int, int]] = []
-        for h in range(1, int(height.max()) + 1):
-            bodies = [b for b in range(nb) if height[b] == h and b not in root]
-            if bodies:
-                self.up.append((len(order), len(bodies)))
-                order += bodies
+        for h in range(1, int(seg_height.max(initial=0)) + 1):
+            segs = [g for g in range(ns) if seg_height[g] == h]
+            if segs:
+                self.up.append((len(order), len(segs)))
+                order += segs
         self.order = np.array(order or [0], dtype=np.int32)
+        flat = [b for bodies in self.segments for b in bodies]
+        self.seg_body = np.array(flat or [0], dtype=np.int32)
+        lengths = [len(s) for s in self.segments]
+        self.seg_start = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)]).astype(np.int32)
+        self.seg_leaf = np.array([int(h == 0) for h in seg_height] or [0], dtype=np.int32)
         # the contact points sorted by body: body b's are c_order[c_start[b]:c_start[b + 1]]
         nc = t.nc
         cb = t.cbody[:nc]
@@ -158,8 +207,10 @@ class Levels:
     """:class:`LevelTables` on the device, with the contact tables in body order."""
 
     children: wp.array2d(dtype=wp.int32)
-    leaf: wp.array(dtype=wp.int32)
     order: wp.array(dtype=wp.int32)
+    seg_start: wp.array(dtype=wp.int32)
+    seg_body: wp.array(dtype=wp.int32)
+    seg_leaf: wp.array(dtype=wp.int32)
     c_start: wp.array(dtype=wp.int32)
     cpoint: wp.array(dtype=wp.vec3)
     cradius: wp.array(dtype=wp.float32)
@@ -370,22 +421,43 @@ def levels_first_root_kernel(
     _root_frames(r, lv, st, w, 0, 0, X, SV, SM, O)
 
 
+@wp.func
+def _segment_up(
+    r: Robot, lv: Levels, st: Step, g: int, w: int, t: int, s: int,
+    SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
+    SF: wp.array4d(dtype=wp.float32),
+):  # fmt: skip
+    """The up pass of segment ``g`` in set ``t``, bottom to top, each body's dof read from the
+    state substep ``s`` starts from (its children's parts from their rows: the segment's own, or
+    child segments' of an earlier launch)."""
+    start = lv.seg_start[g]
+    end = lv.seg_start[g + 1]
+    for j in range(end - start):
+        b = lv.seg_body[end - 1 - j]
+        qv = _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b])
+        qdv = _state(st.qd_in, st.qd_buf, st, s, w * r.nd + r.didx[b])
+        _joint_up(r, lv, st, b, w, t, qv, qdv, SV, SM, SF)
+
+
 @wp.kernel
 def levels_first_level_kernel(
     r: Robot, lv: Levels, st: Step, offset: int,
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
     SM: wp.array4d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32), O: wp.array2d(dtype=wp.vec3),
 ):  # fmt: skip
-    """The bodies of one level in the first substep: kinematics, inertias, contacts (and a leaf's up pass)."""
+    """The segments of one level in the first substep, top to bottom: kinematics, inertias and
+    contacts (and a leaf segment's up pass)."""
     i, w = wp.tid()
-    b = lv.order[offset + i]
-    qv = st.q_in[w * r.nq + r.qidx[b]]
-    qdv = st.qd_in[w * r.nd + r.didx[b]]
+    g = lv.order[offset + i]
     o = O[0, w]
-    _joint_frame(r, b, w, 0, o, qv, qdv, X, SV)
-    _body_forces(r, lv, st, b, w, 0, o, X, SV, SM)
-    if lv.leaf[b] != 0:
-        _joint_up(r, lv, st, b, w, 0, qv, qdv, SV, SM, SF)
+    for j in range(lv.seg_start[g], lv.seg_start[g + 1]):
+        b = lv.seg_body[j]
+        qv = st.q_in[w * r.nq + r.qidx[b]]
+        qdv = st.qd_in[w * r.nd + r.didx[b]]
+        _joint_frame(r, b, w, 0, o, qv, qdv, X, SV)
+        _body_forces(r, lv, st, b, w, 0, o, X, SV, SM)
+    if lv.seg_leaf[g] != 0:
+        _segment_up(r, lv, st, g, w, 0, 0, SV, SM, SF)
 
 
 @wp.kernel
@@ -394,12 +466,9 @@ def levels_up_kernel(
     SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
     SF: wp.array4d(dtype=wp.float32),
 ):  # fmt: skip
-    """The up pass of the bodies of one height (outside the root group) in substep ``s`` (set ``t``)."""
+    """The up pass of the segments of one height (not ending in a leaf) in substep ``s`` (set ``t``)."""
     i, w = wp.tid()
-    b = lv.order[offset + i]
-    qv = _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b])
-    qdv = _state(st.qd_in, st.qd_buf, st, s, w * r.nd + r.didx[b])
-    _joint_up(r, lv, st, b, w, t, qv, qdv, SV, SM, SF)
+    _segment_up(r, lv, st, lv.order[offset + i], w, t, s, SV, SM, SF)
 
 
 @wp.kernel
@@ -437,51 +506,65 @@ def levels_down_kernel(
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
     SM: wp.array4d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32), O: wp.array2d(dtype=wp.vec3),
 ):  # fmt: skip
-    """Substep ``s`` of the bodies of one level (set ``t``): accelerations and update, then their
-    rows of the next substep (set ``tn``), a leaf's up pass included."""
+    """Substep ``s`` of the segments of one level (set ``t``), top to bottom: accelerations and
+    update, then their rows of the next substep (set ``tn``), a leaf segment's up pass included."""
     i, w = wp.tid()
-    b = lv.order[offset + i]
-    qn, qdn = _joint_down(r, st, b, w, t, s, SV, SF)
-    if s < st.num_substeps - 1:
-        o = O[tn, w]
-        _joint_frame(r, b, w, tn, o, qn, qdn, X, SV)
-        _body_forces(r, lv, st, b, w, tn, o, X, SV, SM)
-        if lv.leaf[b] != 0:
-            _joint_up(r, lv, st, b, w, tn, qn, qdn, SV, SM, SF)
+    g = lv.order[offset + i]
+    last = s == st.num_substeps - 1
+    for j in range(lv.seg_start[g], lv.seg_start[g + 1]):
+        b = lv.seg_body[j]
+        qn, qdn = _joint_down(r, st, b, w, t, s, SV, SF)
+        if not last:
+            o = O[tn, w]
+            _joint_frame(r, b, w, tn, o, qn, qdn, X, SV)
+            _body_forces(r, lv, st, b, w, tn, o, X, SV, SM)
+    if not last and lv.seg_leaf[g] != 0:
+        _segment_up(r, lv, st, g, w, tn, s + 1, SV, SM, SF)
 
 
 # ---------------------------------------------------------------------------------------------
 
 
 class LevelArticulatedSim(TableArticulatedSim):
-    """``num_envs`` copies of one robot, a thread per body and a launch per tree level and pass.
+    """``num_envs`` copies of one robot, a thread per segment and a launch per segment level and pass.
 
     The table solver's robot tables and model (and its :meth:`contact_wrenches`), stepped by the
     launches of the module docstring instead of one table-driven kernel; the same
     :class:`~torchrl_shac.envs.articulation.ArticulationSolver` arguments and contract. Meant for
-    CUDA graphs: a control step is tens (Ant) to hundreds (Humanoid) of launches.
+    CUDA graphs: a control step is tens (Ant: 34) to hundreds (Humanoid: 195) of launches.
 
     Keyword Args:
         block_dim: CUDA threads per block of every launch (``None``: :attr:`DEFAULT_BLOCK_DIM`, 8;
             ignored on the CPU). Small blocks spread a launch's warps over many multiprocessors:
             Ant SHAC epochs on an H100 took 0.117 s at 8, 0.120 s at 16, 0.138 s at 32 and 0.29 s
             at Warp's 256 (docs/benchmarks.md, sessions 19-20).
+        segments: ``True`` (the default): a thread walks a chain of bodies with one child each
+            (:class:`LevelTables`); ``False``: a thread per body and a launch per body level (Ant:
+            67 launches per control step, Humanoid: 874), as measured in sessions 19-20.
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
+    options: tuple[str, ...] = ("block_dim", "segments")
     name = "levels"
     #: CUDA threads per block when ``block_dim`` is ``None`` (the fastest of 8, 16, 32 and 256
     #: measured on an H100, Ant SHAC epochs with the window graph; smaller sizes not measured)
     DEFAULT_BLOCK_DIM = 8
 
-    def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
+    def __init__(
+        self, template: newton.ModelBuilder, *, block_dim: int | None = None, segments: bool = True, **kwargs
+    ) -> None:
+        if not isinstance(segments, bool):
+            raise TypeError(f"segments must be True or False, got {segments!r}.")
         super().__init__(template, block_dim=block_dim, **kwargs)
-        self.levels = LevelTables(self.tables)
+        self.segments = segments
+        self.levels = LevelTables(self.tables, segments=segments)
         t, lt, dev = self.tables, self.levels, self.device
         lv = Levels()
         lv.children = wp.array(lt.children, dtype=wp.int32, device=dev)
-        lv.leaf = wp.array(lt.leaf, dtype=wp.int32, device=dev)
         lv.order = wp.array(lt.order, dtype=wp.int32, device=dev)
+        lv.seg_start = wp.array(lt.seg_start, dtype=wp.int32, device=dev)
+        lv.seg_body = wp.array(lt.seg_body, dtype=wp.int32, device=dev)
+        lv.seg_leaf = wp.array(lt.seg_leaf, dtype=wp.int32, device=dev)
         lv.c_start = wp.array(lt.c_start, dtype=wp.int32, device=dev)
         lv.cpoint = wp.array(t.cpoint[lt.c_order], dtype=wp.vec3, device=dev)
         lv.cradius = wp.array(t.cradius[lt.c_order], dtype=wp.float32, device=dev)
