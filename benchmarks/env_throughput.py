@@ -123,6 +123,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         "benchmarks/precompile_cuda.py --block-dims")
     p.add_argument("--fast-math", action="store_true",
                    help="also measure the fused solver's kernel built with NVRTC's --use_fast_math (rows marked 'fm')")
+    p.add_argument("--solver-options", type=json.loads, default={},
+                   help='more solver_options of every solver measured, as JSON, e.g. \'{"segments": false}\' '
+                        "with --solvers levels (a thread per body)")
     p.add_argument("--raw-only", action="store_true", help="measure only the raw loop (and kernel times)")
     p.add_argument("--out", default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
@@ -137,7 +140,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             cases += [(name, solver, b, fm, n) for b in blocks for fm in maths for n in args.num_envs]
     for name, solver, block_dim, fast_math, n in cases:
             kwargs = {} if solver is None else {"solver": solver}
-            options = {**({"block_dim": block_dim} if block_dim is not None else {}),
+            options = {**args.solver_options, **({"block_dim": block_dim} if block_dim is not None else {}),
                        **({"fast_math": True} if fast_math else {})}
             if options:
                 kwargs["solver_options"] = options
