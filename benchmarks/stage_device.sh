@@ -3,12 +3,13 @@
 # beside this working tree (a call carries 64 MiB in all, the tracked tree included). Run from the
 # repository root with the venv active:
 #
-#   bash benchmarks/stage_device.sh        # ~6 min on the 2-core CPU machine (wheels 1 min, cubins 4.5 min)
+#   bash benchmarks/stage_device.sh        # ~7 min on the 2-core CPU machine (wheels 1 min, cubins 5.5 min)
 #
 # It writes (git-ignored, so they do NOT survive into a later session's fresh checkout):
 #   .device-wheels/p1..pN  the warp-lang wheel in N parts sized to fit beside the tree (checked by its
 #                          sha256 on the device); the small wheels, newton and install.sh in pN;
-#   .warp-cache            the fused Ant and Humanoid kernels compiled for sm_90 (no NVRTC on the device).
+#   .warp-cache            the fused Ant and Humanoid kernels and the level solver's module compiled for
+#                          sm_90 (cubins only; no NVRTC wait on the device).
 # Then N calls back to back (the machine is released after 30 s idle; if a call says the machine was
 # taken back, start again from call 1). It prints them; the first is
 #   carry [".device-wheels/p1"]:  mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/
@@ -22,6 +23,11 @@
 # $OUT and be committed: see docs/benchmarks.md, *Owed measurements*.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
+"${PYTHON:-python}" -c "import warp, torchrl_shac" 2>/dev/null || {
+  echo "stage_device.sh compiles the kernels with this repository's package: activate its venv first" \
+       "(python -m venv .venv && . .venv/bin/activate && pip install torch==2.13.0 && pip install -e .)" >&2
+  exit 1
+}
 MiB=1048576
 tree=$(git ls-files -z | du -cb --files0-from=- | tail -1 | cut -f1)
 part_mib=${PART_MIB:-$(( (62 * MiB - tree - 7 * MiB) / MiB ))}  # room for .warp-cache (~6 MiB) in one call
@@ -38,7 +44,8 @@ n=0; for part in "$whl".part.*; do n=$((n + 1)); mkdir -p "p$n"; mv "$part" "p$n
 mv small/* "p$n/" && rmdir small
 cd ..
 rm -rf .warp-cache  # only the current kernels: the call of the smallest part carries it
-"${PYTHON:-python}" benchmarks/precompile_cuda.py --envs ant humanoid --arch 90 --cache .warp-cache
+"${PYTHON:-python}" benchmarks/precompile_cuda.py --envs ant humanoid --levels --arch 90 --cache .warp-cache
+find .warp-cache -name "*.cu" -delete  # Warp loads a cached module from its .cubin and .meta alone
 echo "tree $((tree / MiB)) MiB; parts of $part_mib MiB:"; du -sh .device-wheels/p* .warp-cache
 # the cache goes with the smallest part (pN holds the wheel's rest and the small wheels, ~13 MiB)
 c=1; for k in $(seq 1 "$n"); do
