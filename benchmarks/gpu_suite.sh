@@ -6,6 +6,8 @@
 #   bash benchmarks/gpu_suite.sh fused        # issue 3: fused solver (cold start, throughput, kernel times), GPU tests
 #   bash benchmarks/gpu_suite.sh table        # issue 4: the table solver on the card: its GPU tests, block sizes, ncu
 #   bash benchmarks/gpu_suite.sh levels       # issue 4: the level-parallel solver: launch cost, Ant epochs vs fused, tests
+#   bash benchmarks/gpu_suite.sh segments     # issue 4: the level solver's segments vs fused (Ant, Humanoid), then
+#                                             a thread per body and 4 / 16 threads per block (Ant), ~6 min
 #   bash benchmarks/gpu_suite.sh levels_blocks  # issue 4: the level-parallel solver's block size: SHAC epochs vs fused
 #                                             (BLOCKS="4 2 1", ENV=ant, EPOCHS=40, FUSED=1, LIMIT=150 per run,
 #                                             SEGMENTS="true": "true false" adds the thread-per-body variant)
@@ -85,6 +87,14 @@ case "$what" in
     timeout 200 python -m pytest -q -m gpu tests -p no:cacheprovider -k "levels" 2>&1 | tail -3
     timeout 120 python benchmarks/env_throughput.py --envs ant humanoid --solvers levels fused --num-envs 64 \
       --raw-only --repeats 3 --device cuda:0 --out "$OUT/tp_levels.json" 2>&1 | grep "^| " ;;
+  segments)  # issue 4: the level solver's thread per segment (its default since session 21) against the fused
+             # solver, Ant (40 epochs) then Humanoid (12), then on the same card a thread per body and the
+             # segments at 4 and 16 threads per block (Ant); each part's median epochs print as it ends
+    mkdir -p "$OUT/ant" "$OUT/humanoid" "$OUT/ant_perbody" "$OUT/ant_blocks"
+    OUT="$OUT/ant" SEGMENTS=true BLOCKS=8 LIMIT=120 bash "$0" levels_blocks
+    OUT="$OUT/humanoid" ENV=humanoid EPOCHS=12 SEGMENTS=true BLOCKS=8 LIMIT=150 bash "$0" levels_blocks
+    OUT="$OUT/ant_perbody" SEGMENTS="false" BLOCKS=8 FUSED=0 LIMIT=120 bash "$0" levels_blocks
+    OUT="$OUT/ant_blocks" SEGMENTS="true" BLOCKS="4 16" FUSED=0 LIMIT=120 bash "$0" levels_blocks ;;
   levels_blocks)  # issue 4: the level-parallel solver's CUDA block size (BLOCKS, default "4 2 1"): SHAC epochs
                   # (window graph on) of ENV (default ant) against the fused solver's (FUSED=0: not that run),
                   # EPOCHS (default 40) each, LIMIT (default 150) seconds per run; SEGMENTS="true false"
