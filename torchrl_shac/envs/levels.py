@@ -126,6 +126,10 @@ class LevelTables:
         down: the segments of level ``k`` (``k >= 1``) for each down launch, as ``(offset, count)``
             into ``order``.
         up: the segments of height ``h >= 1`` (not ending in a leaf) for each up launch.
+        order: the segment indices of the launches, ``down``'s then ``up``'s.
+        seg_body, seg_start: the segments' bodies end to end; segment ``g``'s are
+            ``seg_body[seg_start[g]:seg_start[g + 1]]``.
+        seg_leaf: per segment, 1 if it ends in a leaf (its up pass runs in the down launch).
     """
 
     def __init__(self, t: RobotTables, *, segments: bool = True) -> None:
