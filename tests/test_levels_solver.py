@@ -68,17 +68,19 @@ def test_level_structure_of_the_ant():
     assert env.sim.launches_per_step == 3 + env.sim.substeps * 4
 
 
-@pytest.mark.parametrize("name, segments, down, up, per_substep", [
+@pytest.mark.parametrize("name, segments, down, root_up, per_substep", [
     ("ant", [[1, 2], [3, 4], [5, 6], [7, 8]], [4], [], 2),  # a leg per thread: root, then one down launch
-    # abdomen (2 virtual bodies + pelvis), two legs (hip 3, knee, ankle 2), two arms (shoulder 2, elbow)
+    # abdomen (2 virtual bodies + pelvis), two legs (hip 3, knee, ankle 2), two arms (shoulder 2, elbow);
+    # the abdomen's up pass (the one up launch, one segment) is walked by the root launch's thread
     ("humanoid", [[1, 2, 3], [4, 5, 6, 7, 8, 9], [10, 11, 12, 13, 14, 15], [16, 17, 18], [19, 20, 21]],
-     [3, 2], [1], 4),
+     [3, 2], [0], 3),
 ])  # fmt: skip
-def test_segment_structure(name, segments, down, up, per_substep):
+def test_segment_structure(name, segments, down, root_up, per_substep):
     env = make_test_env(name, num_envs=1, solver="levels")
     lt = env.sim.levels
     assert lt.segments == segments
-    assert [c for _, c in lt.down] == down and [c for _, c in lt.up] == up
+    assert [c for _, c in lt.down] == down and lt.up == []
+    assert lt.order[lt.root_up[0] : lt.root_up[1]].tolist() == root_up
     assert env.sim.launches_per_step == 1 + len(down) + env.sim.substeps * per_substep
 
 

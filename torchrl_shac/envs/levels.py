@@ -41,9 +41,11 @@ segment plus one. Per substep:
    the next substep, its rigid inertia, bias force and contacts; then, for a segment ending in a
    leaf, its up pass of the next substep.
 
-So a substep is ``(segment heights - 1) + 1 + segment levels`` launches (Ant: 2; Humanoid: 4;
-with a segment per body, ``segments=False``: 4 and 18), and a control step adds one launch per
-segment level for the first substep's kinematics.
+So a substep is ``(segment heights - 1) + 1 + segment levels`` launches, less the last up launches
+of one segment each, whose up passes the root launch's thread walks before its own (the same work
+per thread: the Humanoid's abdomen). Ant: 2; Humanoid: 3; with a segment per body,
+``segments=False`` (nothing folded): 4 and 18. A control step adds one launch per segment level
+for the first substep's kinematics.
 
 **Differentiation.** Every launch is recorded on the env's ``wp.Tape``. While recording, each
 substep's intermediates have a row of their own (a fresh ``[substeps, ...]`` set per control
@@ -125,7 +127,11 @@ class LevelTables:
         seg_height: per segment, 0 if it ends in a leaf, else one more than its highest child segment.
         down: the segments of level ``k`` (``k >= 1``) for each down launch, as ``(offset, count)``
             into ``order``.
-        up: the segments of height ``h >= 1`` (not ending in a leaf) for each up launch.
+        up: the segments of height ``h >= 1`` (not ending in a leaf) for each up launch, but for
+            those folded into the root launch.
+        root_up: ``(start, end)`` into ``order``: the segments whose up passes the root launch's
+            thread walks before its own, in height order (with ``segments``, the last up launches
+            of a single segment each; the Humanoid's abdomen).
         order: the segment indices of the launches, ``down``'s then ``up``'s.
         seg_body, seg_start: the segments' bodies end to end; segment ``g``'s are
             ``seg_body[seg_start[g]:seg_start[g + 1]]``.
@@ -192,6 +198,13 @@ class LevelTables:
             if segs:
                 self.up.append((len(order), len(segs)))
                 order += segs
+        # the last up launches of one segment each (one thread per world, as the root launch) are
+        # walked by the root launch's thread instead: the same work per thread, fewer launches
+        self.root_up = (len(order), len(order))
+        if segments:
+            while self.up and self.up[-1][1] == 1:
+                off, _ = self.up.pop()
+                self.root_up = (off, self.root_up[1])
         self.order = np.array(order or [0], dtype=np.int32)
         flat = [b for bodies in self.segments for b in bodies]
         self.seg_body = np.array(flat or [0], dtype=np.int32)
@@ -212,6 +225,8 @@ class Levels:
 
     children: wp.array2d(dtype=wp.int32)
     order: wp.array(dtype=wp.int32)
+    root_up_start: int
+    root_up_end: int
     seg_start: wp.array(dtype=wp.int32)
     seg_body: wp.array(dtype=wp.int32)
     seg_leaf: wp.array(dtype=wp.int32)
@@ -481,9 +496,12 @@ def levels_root_kernel(
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
     SM: wp.array4d(dtype=wp.spatial_matrix), SF: wp.array4d(dtype=wp.float32), O: wp.array2d(dtype=wp.vec3),
 ):  # fmt: skip
-    """Substep ``s`` of the root group (set ``t``): its up pass, solve, accelerations and update,
-    then its rows of the next substep (set ``tn``)."""
+    """Substep ``s`` of the root group (set ``t``): the up passes of the segments folded into it
+    (one per world each, in height order), its own up pass, solve, accelerations and update, then
+    its rows of the next substep (set ``tn``)."""
     w = wp.tid()
+    for k in range(lv.root_up_start, lv.root_up_end):
+        _segment_up(r, lv, st, lv.order[k], w, t, s, SV, SM, SF)
     if r.floating != 0:
         IA, pA = _articulated(r, lv, 0, w, t, SV, SM)
         acc0 = solve6(IA + r.root_arm[0], -pA)
@@ -535,7 +553,7 @@ class LevelArticulatedSim(TableArticulatedSim):
     The table solver's robot tables and model (and its :meth:`contact_wrenches`), stepped by the
     launches of the module docstring instead of one table-driven kernel; the same
     :class:`~torchrl_shac.envs.articulation.ArticulationSolver` arguments and contract. Meant for
-    CUDA graphs: a control step is tens (Ant: 34) to hundreds (Humanoid: 195) of launches.
+    CUDA graphs: a control step is tens (Ant: 34) to hundreds (Humanoid: 147) of launches.
 
     Keyword Args:
         block_dim: CUDA threads per block of every launch (``None``: :attr:`DEFAULT_BLOCK_DIM`, 8;
@@ -544,7 +562,8 @@ class LevelArticulatedSim(TableArticulatedSim):
             at Warp's 256 (docs/benchmarks.md, sessions 19-20).
         segments: ``True`` (the default): a thread walks a chain of bodies with one child each
             (:class:`LevelTables`); ``False``: a thread per body and a launch per body level (Ant:
-            67 launches per control step, Humanoid: 874), as measured in sessions 19-20.
+            67 launches per control step, Humanoid: 874; no up pass folded into the root launch), as
+            measured in sessions 19-20.
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
@@ -566,6 +585,7 @@ class LevelArticulatedSim(TableArticulatedSim):
         lv = Levels()
         lv.children = wp.array(lt.children, dtype=wp.int32, device=dev)
         lv.order = wp.array(lt.order, dtype=wp.int32, device=dev)
+        lv.root_up_start, lv.root_up_end = lt.root_up
         lv.seg_start = wp.array(lt.seg_start, dtype=wp.int32, device=dev)
         lv.seg_body = wp.array(lt.seg_body, dtype=wp.int32, device=dev)
         lv.seg_leaf = wp.array(lt.seg_leaf, dtype=wp.int32, device=dev)
