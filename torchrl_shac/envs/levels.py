@@ -579,7 +579,6 @@ class LevelArticulatedSim(TableArticulatedSim):
         if not isinstance(segments, bool):
             raise TypeError(f"segments must be True or False, got {segments!r}.")
         super().__init__(template, block_dim=block_dim, **kwargs)
-        self.segments = segments
         self.levels = LevelTables(self.tables, segments=segments)
         t, lt, dev = self.tables, self.levels, self.device
         lv = Levels()
