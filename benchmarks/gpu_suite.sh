@@ -12,6 +12,7 @@
 #                                             (BLOCKS="4 2 1", ENV=ant, EPOCHS=40, FUSED=1, LIMIT=150 per run,
 #                                             SEGMENTS="true": "true false" adds the thread-per-body variant)
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
+#                                             (ENV_KWARGS='{"solver": "levels"}': the env's options; OPTS="adam")
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
 #   bash benchmarks/gpu_suite.sh fastmath     # issue 4: the fused kernel with --use_fast_math: speed, and its GPU test
 #   bash benchmarks/gpu_suite.sh graph        # issue 3: CUDA-graph capture of a window: does it work, what it gains
@@ -156,9 +157,9 @@ case "$what" in
       --out "$OUT/epoch_time.json" 2>&1 | grep -v -i warn | tail -30 ;;  # GRAPHS=off: the eager critic fit only
   profile)
     env=${2:-ant}
-    for opt in adam asam; do
+    for opt in ${OPTS:-adam asam}; do
       timeout 240 python benchmarks/profile_epoch.py --env "$env" --optimizer $opt --device cuda:0 \
-        --out "$OUT/profile_${env}_$opt.json" 2>&1 | grep -v -i warn | tail -18
+        ${ENV_KWARGS:+--env-kwargs "$ENV_KWARGS"} --out "$OUT/profile_${env}_$opt.json" 2>&1 | grep -v -i warn | tail -18
     done ;;
   train)  # ALGOS (default "shac asam ppo"; also "looksam", and "asamR" for SHAC-ASAM at rho R, e.g. "asam0.25
           # asam0.5 asam1.5" for the rho sweep, runs/ENV_asamR_sS) picks the algorithms, 3 seeds each;

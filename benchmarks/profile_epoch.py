@@ -56,9 +56,13 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--epochs", type=int, default=5)
     p.add_argument("--top", type=int, default=20)
+    p.add_argument("--env-kwargs", type=json.loads, default=None,
+                   help='JSON keyword arguments for the env, e.g. \'{"solver": "levels"}\'')
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     overrides = {} if args.num_envs is None else {"num_envs": args.num_envs}
+    if args.env_kwargs:
+        overrides["env_kwargs"] = args.env_kwargs
     with tempfile.TemporaryDirectory() as tmp:
         cfg = SHACConfig.for_env(args.env, device=args.device, optimizer=args.optimizer, rho=0.75, logger="none",
                                  progress_bar=False, out_dir=tmp, resume=False, eval_interval=0, **overrides)
@@ -108,7 +112,8 @@ def main(argv: list[str] | None = None) -> dict:
             "meta": {"env": args.env, "optimizer": args.optimizer, "device": str(dev),
                      "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
                      "date": dt.date.today().isoformat(), "torch": torch.__version__,
-                     "num_envs": cfg.num_envs, "horizon": cfg.horizon, "epochs": args.epochs},
+                     "num_envs": cfg.num_envs, "horizon": cfg.horizon, "epochs": args.epochs,
+                     "env_kwargs": cfg.env_kwargs},
             "epoch_s": epoch_s,
             "epoch_synced_s": synced_s,
             "phases_s": phases,
