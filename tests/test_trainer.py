@@ -580,3 +580,22 @@ def test_bptt_example_takes_the_horizon_of_the_env_on_the_command_line():
     assert mod.episode_horizon(["--env", "ant", "--env-kwargs", '{"episode_length": 50}']) == {"horizon": 50}
     assert mod.episode_horizon(["--env", "no_such_env"]) == {}, "left to the trainer to report"
     assert mod.episode_horizon(["--env-kwargs", '{"episode_length": 0}']) == {}, "reported as episode_length"
+
+
+def test_a_graph_window_picks_the_level_solver_for_ant_and_humanoid():
+    """On CUDA with the window replayed from a graph, the trainer asks for ``GRAPH_WINDOW_SOLVERS``'
+    solver unless ``env_kwargs`` names one; eagerly (CPU, no window graph, torchrun) it asks for none."""
+    from types import SimpleNamespace
+
+    def env_kwargs(env, device="cuda:0", world_size=1, **overrides):
+        cfg = SHACConfig.for_env(env, **overrides)
+        trainer = SimpleNamespace(config=cfg, device=torch.device(device), dist=SimpleNamespace(world_size=world_size))
+        return SHACTrainer._env_kwargs(trainer)
+
+    assert env_kwargs("ant") == {"solver": "levels"}
+    assert env_kwargs("humanoid", env_kwargs={"episode_length": 100}) == {"episode_length": 100, "solver": "levels"}
+    assert env_kwargs("ant", env_kwargs={"solver": "fused"}) == {"solver": "fused"}
+    assert env_kwargs("ant", window_cuda_graph=False) == {}
+    assert env_kwargs("ant", device="cpu") == {}
+    assert env_kwargs("ant", world_size=2) == {}
+    assert env_kwargs("cartpole_swingup") == {}

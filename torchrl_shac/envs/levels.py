@@ -15,11 +15,12 @@ on a GPU, a short launch replayed from a CUDA graph costs a few microseconds
 trainer's window graph); eagerly, the host's launch cost dominates. A launch whose threads fill
 several warps of one multiprocessor costs far more than the launch itself, so its blocks are
 small (8 threads by default, one partly filled warp per multiprocessor). **Measured on an H100
-with a thread per body** (``segments=False``, 67 launches per Ant control step instead of 34),
-it was already the fastest solver for the Ant's SHAC epoch (0.117 s against the fused solver's
-0.129 s with the window graph, where Warp's 256-thread blocks took 0.29 s; docs/solvers.md, *The
-level-parallel solver*). The fused solver stays the CUDA default until a whole training run and
-the Humanoid are measured with it.
+with a thread per segment** (34 launches per Ant control step, 147 per Humanoid one), it is the
+fastest solver for SHAC with the window graph: Ant epochs 0.107 s against the fused solver's
+0.127 s, Humanoid 0.600 s against 0.703 s (a thread per body, ``segments=False``: Ant 0.123 s;
+docs/solvers.md, *The level-parallel solver*). So the SHAC trainer picks it for both on CUDA
+(``torchrl_shac.trainers.GRAPH_WINDOW_SOLVERS``); the envs' CUDA default stays the fused solver,
+which is faster eagerly.
 
 **The passes of a substep.** Bodies are grouped by *level*: level 0 is the *root group* (the FREE
 root, or the virtual bodies of a world-attached root's dofs up to the real root body), level

@@ -2,7 +2,7 @@
 
 from torchrl_shac.trainers.actor_window import ActorWindow
 from torchrl_shac.trainers.checkpoint import load_checkpoint, save_checkpoint
-from torchrl_shac.trainers.config import ENV_DEFAULTS, SHACConfig, config_from_args
+from torchrl_shac.trainers.config import ENV_DEFAULTS, GRAPH_WINDOW_SOLVERS, SHACConfig, config_from_args
 from torchrl_shac.trainers.ppo import PPO_ENV_DEFAULTS, PPOConfig, PPOTrainer, load_ppo_policy  # noqa: F401
 from torchrl_shac.trainers.running_stats import RunningMeanStd
 from torchrl_shac.trainers.shac import SHACTrainer, evaluate_policy
@@ -12,6 +12,7 @@ __all__ = [
     "SHACConfig",
     "SHACTrainer",
     "ENV_DEFAULTS",
+    "GRAPH_WINDOW_SOLVERS",
     "config_from_args",
     "evaluate_policy",
     "RunningMeanStd",

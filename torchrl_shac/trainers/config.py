@@ -10,7 +10,7 @@ from typing import Any, Literal
 
 from torchrl_shac._validation import is_int
 
-__all__ = ["RunConfig", "SHACConfig", "ENV_DEFAULTS", "config_from_args"]
+__all__ = ["RunConfig", "SHACConfig", "ENV_DEFAULTS", "GRAPH_WINDOW_SOLVERS", "config_from_args"]
 
 
 @dataclass
@@ -126,7 +126,9 @@ class SHACConfig(RunConfig):
     SHAC-ASAM 0.233 s against 0.429 s (``benchmarks/shac_epoch_time.py``, docs/benchmarks.md); the
     Humanoid, whose step is kernel-bound, gains ~1 %. A window that cannot be captured (an env or
     transform that synchronises with the host) warns and runs eagerly. Ignored on the CPU and under
-    torchrun (eager there). ``--window-cuda-graph false`` for the eager window."""
+    torchrun (eager there). ``--window-cuda-graph false`` for the eager window. With it, the Ant and
+    the Humanoid run on the level-parallel solver unless ``env_kwargs`` names a ``solver``
+    (:data:`GRAPH_WINDOW_SOLVERS`; ``summary.json`` records the solver used)."""
     target_critic_alpha: float = 0.2
     """Polyak factor: target <- alpha * target + (1 - alpha) * critic, once per epoch."""
     grad_norm: float | None = 1.0
@@ -217,6 +219,14 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
     "cheetah": dict(num_envs=64, horizon=32, epochs=2000, actor_hidden=(128, 64, 32), critic_hidden=(64, 64),
                     actor_lr=2e-3, critic_lr=2e-3, target_critic_alpha=0.2, eval_interval=100),
 }
+
+#: The solver :class:`~torchrl_shac.trainers.SHACTrainer` builds these envs with when the actor's
+#: window is replayed from a CUDA graph (a CUDA device, ``window_cuda_graph``, one process) and
+#: ``env_kwargs`` names no ``solver``: the level-parallel solver, whose SHAC epochs were 16 %
+#: (Ant) and 15 % (Humanoid) shorter than the fused solver's, the envs' CUDA default, on an H100
+#: (docs/benchmarks.md, session 22). Eagerly, with ~30x more launches per control step, it is the
+#: slower one, so the envs' own default (PPO, evaluation sweeps, a user's own loop) stays fused.
+GRAPH_WINDOW_SOLVERS: dict[str, str] = {"ant": "levels", "humanoid": "levels"}
 
 
 def _parse_value(text: str, default: Any) -> Any:

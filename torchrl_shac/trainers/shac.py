@@ -45,7 +45,7 @@ from torchrl_shac.objectives import SHACLoss
 from torchrl_shac.optim import ASAM, SAM, LookSAM
 from torchrl_shac.trainers.actor_window import ActorWindow
 from torchrl_shac.trainers.checkpoint import rng_state, save_checkpoint, set_rng_state
-from torchrl_shac.trainers.config import SHACConfig
+from torchrl_shac.trainers.config import GRAPH_WINDOW_SOLVERS, SHACConfig
 from torchrl_shac.trainers.critic_fit import CriticFit, restore_optimizer_mode, set_group_lr
 from torchrl_shac.trainers.distributed import DistributedContext
 from torchrl_shac.trainers.loop import EpisodeTracker, TrainingLoop, make_logger
@@ -127,8 +127,9 @@ class SHACTrainer(TrainingLoop):
         self.device = torch.device(self.dist.device(cfg.device))
         torch.manual_seed(cfg.seed)
         self.out_dir = Path(cfg.out_dir)
+        env_kwargs = self._env_kwargs()
         base = env if env is not None else make_env(
-            cfg.env, num_envs=cfg.num_envs, device=self.device, seed=cfg.seed + 7919 * rank, **cfg.env_kwargs
+            cfg.env, num_envs=cfg.num_envs, device=self.device, seed=cfg.seed + 7919 * rank, **env_kwargs
         )
         obs_dim = base.observation_spec["observation"].shape[-1]
         act_dim = base.action_spec.shape[-1]
@@ -137,7 +138,7 @@ class SHACTrainer(TrainingLoop):
         self.env = TransformedEnv(base, self.obs_norm)
         eval_base = eval_env if eval_env is not None else make_env(
             cfg.env, num_envs=cfg.eval_envs, device=self.device, seed=cfg.seed + 1, requires_grad=False,
-            **cfg.env_kwargs,
+            **env_kwargs,
         )
         self.eval_obs_norm = self._make_obs_norm(obs_dim)
         self.eval_env = TransformedEnv(eval_base, self.eval_obs_norm)
@@ -407,5 +408,15 @@ class SHACTrainer(TrainingLoop):
     def _progress_desc(self) -> str:
         return f"{self.config.env} {self.config.optimizer}"
 
+    def _env_kwargs(self) -> dict[str, Any]:
+        """``config.env_kwargs``, plus the env's :data:`~torchrl_shac.trainers.config.GRAPH_WINDOW_SOLVERS`
+        entry as ``solver`` when none is named and the window will be replayed from a CUDA graph."""
+        cfg = self.config
+        kwargs = dict(cfg.env_kwargs)
+        graph_window = cfg.window_cuda_graph and self.device.type == "cuda" and self.dist.world_size == 1
+        if "solver" not in kwargs and graph_window and cfg.env in GRAPH_WINDOW_SOLVERS:
+            kwargs["solver"] = GRAPH_WINDOW_SOLVERS[cfg.env]
+        return kwargs
+
     def _summary_extra(self) -> dict[str, Any]:
-        return {"optimizer": self.config.optimizer}
+        return {"optimizer": self.config.optimizer, "solver": getattr(self.env.base_env, "solver", None)}
