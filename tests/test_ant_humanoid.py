@@ -21,7 +21,7 @@ from fd_helpers import fd_suite, grad_norm_open_loop, make_test_env
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from torchrl_shac.envs import list_envs, make_env
-from torchrl_shac.envs.locomotion import quat_rotate
+from torchrl_shac.envs.locomotion import quat_from_angle_axis, quat_mul, quat_rotate
 
 ENVS = ["ant", "humanoid"]
 #: FREE root: position (3), quaternion (4), then the joint angles
@@ -140,6 +140,25 @@ def test_stochastic_init_ranges():
 
 
 @pytest.mark.parametrize("name", ENVS)
+def test_initial_state_kernel_matches_the_torch_formula(name):
+    """``initial_state_kernel`` (one launch per reset) against DiffRL's perturbation written in torch,
+    from the same ``U(-1, 1)`` draw; and zero noise gives the nominal start exactly."""
+    env = make_test_env(name, num_envs=16)
+    init = env._sample_initial_state(16, torch.Generator().manual_seed(3))
+    nq, nd = env.n_coords, env.n_dofs
+    noise = -1.0 + 2.0 * torch.rand((16, nq + nd), generator=torch.Generator().manual_seed(3))
+    q0 = torch.tensor(env._start_q)
+    angle = (math.pi / 24.0) * noise[:, 3]
+    axis = torch.nn.functional.normalize(noise[:, 4:7], dim=-1)
+    expected_q = torch.cat([q0[:3] + 0.1 * noise[:, :3], quat_mul(q0[3:7].expand(16, 4), quat_from_angle_axis(angle, axis)),
+                            q0[7:] + 0.2 * noise[:, 7:nq]], dim=-1)
+    torch.testing.assert_close(init["joint_q"], expected_q, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(init["joint_qd"], 0.25 * noise[:, nq:], atol=1e-7, rtol=1e-6)
+    nominal = make_test_env(name, num_envs=3, stochastic_init=False)._sample_initial_state(3, torch.Generator())
+    assert torch.equal(nominal["joint_q"], q0.expand(3, -1)) and not nominal["joint_qd"].any()
+
+
+@pytest.mark.parametrize("name", ENVS)
 def test_termination_and_reward_at_start(name):
     env = make_test_env(name, stochastic_init=False)
     td = env.reset()
@@ -212,8 +231,8 @@ def test_gradients_match_finite_differences_in_air(name, T):
 @pytest.mark.parametrize("name, T", [("ant", 4), ("humanoid", 3)])
 def test_gradients_match_finite_differences_in_contact(name, T):
     gen = torch.Generator().manual_seed(0)
-    if name == "ant":  # settled on its feet
-        env = make_test_env(name)
+    if name == "ant":  # settled on its feet from the nominal start (a state that no random draw moves)
+        env = make_test_env(name, stochastic_init=False)
         td0 = env.reset()
         with torch.no_grad():
             for _ in range(60):

@@ -20,7 +20,6 @@ from types import MappingProxyType
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 import warp as wp
 
 from torchrl_shac.envs._bridge import to_warp, warp_view
@@ -113,6 +112,36 @@ def observation_kernel(
         obs[o0 + 13 + 2 * num_joints + j] = action[w * num_joints + j]
     obs[o0 + 11 + 2 * num_joints] = up[2]
     obs[o0 + 12 + 2 * num_joints] = wp.dot(heading, target_dir)
+
+
+@wp.kernel
+def initial_state_kernel(
+    noise: wp.array2d(dtype=wp.float32),
+    start_q: wp.array(dtype=wp.float32),
+    num_joints: int,
+    joint_q: wp.array2d(dtype=wp.float32),
+    joint_qd: wp.array2d(dtype=wp.float32),
+):
+    """DiffRL's perturbed start state of one world (see :meth:`LocomotionEnv._sample_initial_state`)
+    from its row of ``noise``, uniform in ``[-1, 1)``: ``[root position (3), rotation angle (1),
+    rotation axis (3, normalised), joint angles, velocities]``; zeros give the nominal start
+    exactly. One launch instead of ~60 torch ops per reset (every step of a window samples one)."""
+    w = wp.tid()
+    nq = 7 + num_joints
+    nd = 6 + num_joints
+    for i in range(3):
+        joint_q[w, i] = start_q[i] + 0.1 * noise[w, i]
+    half = 0.5 * (wp.pi / 24.0) * noise[w, 3]
+    axis = wp.normalize(wp.vec3(noise[w, 4], noise[w, 5], noise[w, 6]))
+    s = wp.sin(half)
+    turn = wp.quat(axis[0] * s, axis[1] * s, axis[2] * s, wp.cos(half))
+    rot = wp.quat(start_q[3], start_q[4], start_q[5], start_q[6]) * turn
+    for i in range(4):
+        joint_q[w, 3 + i] = rot[i]
+    for j in range(num_joints):
+        joint_q[w, 7 + j] = start_q[7 + j] + 0.2 * noise[w, 7 + j]
+    for j in range(nd):
+        joint_qd[w, j] = 0.25 * noise[w, nq + j]
 
 
 @wp.func
@@ -295,15 +324,16 @@ class LocomotionEnv(WarpEnv):
     def _sample_initial_state(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         """DiffRL's start state, perturbed when ``stochastic_init``: root position ``U(-0.1, 0.1)``
         per axis, root rotation by ``U(-pi/24, pi/24)`` about a random axis (body frame), joint
-        angles ``U(-0.2, 0.2)``, all velocities ``U(-0.25, 0.25)``."""
-        q = self._start_q.expand(n, -1).clone()
-        pos = q[:, 0:3] + self.uniform(n, 3, -0.1, 0.1, generator=generator)
-        angle = self.uniform(n, 1, -np.pi / 24.0, np.pi / 24.0, generator=generator).squeeze(-1)
-        axis = F.normalize(self.uniform(n, 3, -0.5, 0.5, generator=generator), dim=-1)
-        rot = quat_mul(q[:, 3:7], quat_from_angle_axis(angle, axis))
-        joints = q[:, 7:] + self.uniform(n, self.n_coords - 7, -0.2, 0.2, generator=generator)
-        qd = self.uniform(n, self.n_dofs, -0.25, 0.25, generator=generator)
-        return {"joint_q": torch.cat([pos, rot, joints], dim=-1).contiguous(), "joint_qd": qd.contiguous()}
+        angles ``U(-0.2, 0.2)``, all velocities ``U(-0.25, 0.25)``: one draw of ``U(-1, 1)`` noise
+        from ``generator`` and one launch of :func:`initial_state_kernel`."""
+        noise = self.uniform(n, self.n_coords + self.n_dofs, -1.0, 1.0, generator=generator)
+        q = torch.empty((n, self.n_coords), dtype=torch.float32, device=self.device)
+        qd = torch.empty((n, self.n_dofs), dtype=torch.float32, device=self.device)
+        with torch.no_grad(), self.torch_stream():
+            wp.launch(initial_state_kernel, dim=n,
+                      inputs=[warp_view(noise), warp_view(self._start_q), self.action_dim],
+                      outputs=[warp_view(q), warp_view(qd)], device=self.wp_device)
+        return {"joint_q": q, "joint_qd": qd}
 
     def _compute_observation(self, state, action, params) -> torch.Tensor:
         if "observation" in state:  # a step: observation_kernel computed it with the physics
