@@ -150,8 +150,8 @@ def test_initial_state_kernel_matches_the_torch_formula(name):
     q0 = torch.tensor(env._start_q)
     angle = (math.pi / 24.0) * noise[:, 3]
     axis = torch.nn.functional.normalize(noise[:, 4:7], dim=-1)
-    expected_q = torch.cat([q0[:3] + 0.1 * noise[:, :3], quat_mul(q0[3:7].expand(16, 4), quat_from_angle_axis(angle, axis)),
-                            q0[7:] + 0.2 * noise[:, 7:nq]], dim=-1)
+    rot = quat_mul(q0[3:7].expand(16, 4), quat_from_angle_axis(angle, axis))
+    expected_q = torch.cat([q0[:3] + 0.1 * noise[:, :3], rot, q0[7:] + 0.2 * noise[:, 7:nq]], dim=-1)
     torch.testing.assert_close(init["joint_q"], expected_q, atol=1e-6, rtol=1e-6)
     torch.testing.assert_close(init["joint_qd"], 0.25 * noise[:, nq:], atol=1e-7, rtol=1e-6)
     nominal = make_test_env(name, num_envs=3, stochastic_init=False)._sample_initial_state(3, torch.Generator())
