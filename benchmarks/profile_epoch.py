@@ -11,10 +11,12 @@ epochs:
   each followed by a device synchronisation so that GPU work is charged to the phase that queued
   it. The sum is therefore >= the unsynchronised epoch time (``epoch_s``, measured first), and
   their difference is the overlap the synchronisations removed.
-* **ops**: ``torch.profiler`` over one more epoch, the top ``--top`` ops by self CUDA time (Warp
-  kernels are not torch ops: they show in the phases, and by name with
-  ``benchmarks/env_throughput.py --kernel-times``) and by self CPU time, and the number of kernel
-  launches.
+* **ops**: ``torch.profiler`` over one more epoch, the top ``--top`` ops by self CUDA time and by
+  self CPU time, and the number of kernel launches from the host.
+* **GPU kernels** of that epoch (``gpu``; CUDA only): every kernel CUPTI reports, the nodes of
+  the replayed CUDA graphs included, counted and timed in three groups (Warp's forward kernels,
+  Warp's adjoints, the rest: torch's), and the span from the first kernel's start to the last
+  one's end. Busy time well under the span means the GPU waits between kernels.
 
 Writes JSON (``--out``) and prints a summary.
 """
@@ -46,6 +48,26 @@ def _mean_epoch_time(trainer: SHACTrainer, epochs: int) -> float:
         trainer.train_epoch()
     _sync(trainer.device)
     return (time.perf_counter() - t0) / epochs
+
+
+def _kernel_totals(events, profiled_s: float) -> dict:
+    """The profiled epoch's GPU kernels (CUDA-graph nodes included): how many, their summed time,
+    Warp's forward and adjoint kernels apart, and the span from the first kernel's start to the
+    last one's end. Busy time well under the span means the GPU waits between kernels (launch
+    latency of dependent nodes), not on them."""
+    kernels = [e for e in events if e.device_type == torch.autograd.DeviceType.CUDA]
+    out = {"profiled_epoch_s": profiled_s, "kernels": len(kernels), "span_s": 0.0}
+    groups = {"warp_forward": lambda n: n.endswith("_kernel_forward"),
+              "warp_backward": lambda n: n.endswith("_kernel_backward")}
+    rest = [e for e in kernels if not any(g(e.name) for g in groups.values())]
+    for name, pred in groups.items():
+        sel = [e for e in kernels if pred(e.name)]
+        out[f"{name}_n"], out[f"{name}_s"] = len(sel), sum(e.time_range.elapsed_us() for e in sel) / 1e6
+    out["other_n"], out["other_s"] = len(rest), sum(e.time_range.elapsed_us() for e in rest) / 1e6
+    out["kernel_s"] = out["warp_forward_s"] + out["warp_backward_s"] + out["other_s"]
+    if kernels:
+        out["span_s"] = (max(e.time_range.end for e in kernels) - min(e.time_range.start for e in kernels)) / 1e6
+    return out
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -99,9 +121,12 @@ def main(argv: list[str] | None = None) -> dict:
         if dev.type == "cuda":
             activities.append(torch.profiler.ProfilerActivity.CUDA)
         with torch.profiler.profile(activities=activities) as prof:
+            t = time.perf_counter()
             trainer.train_epoch()
             _sync(dev)
+            profiled_s = time.perf_counter() - t
         events = prof.key_averages()
+        gpu = _kernel_totals(prof.events(), profiled_s)
         cuda_attr = "self_device_time_total" if dev.type == "cuda" else None
 
         def top(attr):
@@ -113,12 +138,13 @@ def main(argv: list[str] | None = None) -> dict:
                      "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
                      "date": dt.date.today().isoformat(), "torch": torch.__version__,
                      "num_envs": cfg.num_envs, "horizon": cfg.horizon, "epochs": args.epochs,
-                     "env_kwargs": cfg.env_kwargs},
+                     "env_kwargs": cfg.env_kwargs, "solver": getattr(trainer.env.base_env, "solver", None)},
             "epoch_s": epoch_s,
             "epoch_synced_s": synced_s,
             "phases_s": phases,
             "top_cpu": top("self_cpu_time_total"),
             "top_cuda": top(cuda_attr) if cuda_attr else [],
+            "gpu": gpu,
             "cuda_launches": sum(e.count for e in events if e.key in ("cudaLaunchKernel", "cuLaunchKernel",
                                                                        "cudaLaunchKernelExC", "cuLaunchKernelEx")),
         }
@@ -126,6 +152,12 @@ def main(argv: list[str] | None = None) -> dict:
           f"(synchronised phases {synced_s * 1e3:.1f} ms), launches per epoch {result['cuda_launches']}")
     for k, v in phases.items():
         print(f"  {k:>14}: {v * 1e3:8.1f} ms")
+    if gpu["kernels"]:
+        print(f"  GPU kernels in the profiled epoch ({profiled_s * 1e3:.1f} ms): {gpu['kernels']}, busy "
+              f"{gpu['kernel_s'] * 1e3:.1f} ms of a {gpu['span_s'] * 1e3:.1f} ms span; Warp forward "
+              f"{gpu['warp_forward_s'] * 1e3:.1f} ms ({gpu['warp_forward_n']}), Warp adjoint "
+              f"{gpu['warp_backward_s'] * 1e3:.1f} ms ({gpu['warp_backward_n']}), the rest "
+              f"{gpu['other_s'] * 1e3:.1f} ms ({gpu['other_n']})")
     for row in result["top_cuda"][:10]:
         print(f"  cuda {row['self_ms']:8.2f} ms  x{row['count']:<6} {row['op'][:70]}")
     if args.out:

@@ -147,7 +147,7 @@ def test_initial_state_kernel_matches_the_torch_formula(name):
     init = env._sample_initial_state(16, torch.Generator().manual_seed(3))
     nq, nd = env.n_coords, env.n_dofs
     noise = -1.0 + 2.0 * torch.rand((16, nq + nd), generator=torch.Generator().manual_seed(3))
-    q0 = torch.tensor(env._start_q)
+    q0 = env._start_q.clone()
     angle = (math.pi / 24.0) * noise[:, 3]
     axis = torch.nn.functional.normalize(noise[:, 4:7], dim=-1)
     rot = quat_mul(q0[3:7].expand(16, 4), quat_from_angle_axis(angle, axis))
