@@ -1,4 +1,5 @@
-"""Compile the fused solver's CUDA kernels ahead of time into a Warp kernel cache (no GPU needed).
+"""Compile the fused solver's CUDA kernels ahead of time into a Warp kernel cache (no GPU needed);
+with ``--envs``, also the locomotion envs' own module (observation and start-state kernels).
 
     python benchmarks/precompile_cuda.py --envs ant humanoid hopper cheetah --arch 90 --cache .warp-cache
     python benchmarks/precompile_cuda.py --envs ant humanoid --fast-math on --cache .warp-cache-fm
@@ -54,6 +55,13 @@ def main(argv: list[str] | None = None) -> None:
             wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
             print(json.dumps({"module": module.__name__, "block_dim": block_dim or default,
                               "compile_s": time.perf_counter() - t0}), flush=True)
+
+    if args.envs:  # the locomotion envs' own kernels (observation, start state), one module for every robot
+        import torchrl_shac.envs.locomotion as locomotion
+
+        t0 = time.perf_counter()
+        wp.compile_aot_module(locomotion, arch=args.arch, use_ptx=False, module_dir=None)
+        print(json.dumps({"module": locomotion.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
 
     for name in args.envs:
         env = make_env(name, num_envs=1, seed=0, solver="fused")
