@@ -198,3 +198,11 @@ def test_gpu_suite_calls_existing_scripts_with_existing_flags():
             helps[script] = _help_text(root / script)
         for flag in re.findall(r"(--[a-z][a-z-]*)", args):
             assert flag in helps[script], f"{script} has no {flag}"
+
+
+def test_op_count(tmp_path):
+    result = _load("op_count").main(["--env", "cartpole_swingup", "--num-envs", "4", "--out", str(tmp_path / "o.json")])
+    assert result["window"]["total"] > result["value_targets"]["total"] > 0 and result["critic_fit"]["total"] > 0
+    assert result["meta"]["minibatch_steps"] == 64 and "view" not in result["window"]["ops"]
+    assert any(site.startswith("torchrl_shac/") for site in result["window"]["sites"])
+    assert json.loads((tmp_path / "o.json").read_text())["window"]["total"] == result["window"]["total"]
