@@ -32,7 +32,8 @@ segment plus one. Per substep:
    inertias and bias forces to its own (rigid inertia, bias force and contact terms) and forms its
    ``U = I^A S``, ``D^-1`` and ``u``, and the parts its parent gets. The children's parts are
    read from their rows, not added atomically, so the result does not depend on the order in
-   which threads run (it is deterministic).
+   which threads run (it is deterministic); a body above its segment's last reads its one child's
+   row, a leaf none, and only a segment's last body reads all (zero-padded) child rows.
 2. **Root** (one launch, a thread per world): the root group's articulated inertias, its solve
    (a 6x6 solve for a FREE root), its accelerations and semi-implicit Euler update, and its
    kinematics, inertias and contacts for the next substep.
@@ -54,7 +55,7 @@ step), so that no launch overwrites what an earlier launch's adjoint reads; with
 two rows alternate. Inside a thread, no local crosses a dynamic loop (the table solver's rule:
 a segment's bodies, the contact points and the root group's chain are loops over array rows, a
 body's dof read back from the state buffer it was written to, with atomic adds only into the
-thread's own rows), and the children's sums are unrolled loops. Gradients reach the action, the
+thread's own rows), and the children's sums are unrolled loops or a branch. Gradients reach the action, the
 incoming state and the per-world parameters.
 """
 
@@ -327,11 +328,12 @@ def _body_forces(
 
 @wp.func
 def _articulated(
-    r: Robot, lv: Levels, b: int, w: int, t: int,
+    lv: Levels, b: int, w: int, t: int,
     SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
 ):  # fmt: skip
-    """Body ``b``'s articulated inertia and bias force in set ``t``: its own rows plus its
-    children's parts (unrolled; padding rows are zero)."""
+    """Body ``b``'s articulated inertia and bias force in set ``t``: its own rows plus all its
+    children's parts (unrolled; padding rows are zero). :func:`_segment_up` reads only the one
+    child of a body inside a segment, and none for a leaf."""
     IA = SM[t, _IA, b, w]
     pA = SV[t, _PA, b, w]
     for k in range(MAX_CHILDREN):
@@ -343,12 +345,12 @@ def _articulated(
 
 @wp.func
 def _joint_up(
-    r: Robot, lv: Levels, st: Step, b: int, w: int, t: int, qv: float, qdv: float,
-    SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
+    r: Robot, st: Step, b: int, w: int, t: int, qv: float, qdv: float, IA: wp.spatial_matrix,
+    pA: wp.spatial_vector, SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
     SF: wp.array4d(dtype=wp.float32),
 ):  # fmt: skip
-    """The up pass of (one-dof) body ``b`` in set ``t``: ``U``, ``u``, ``D^-1`` and its parent's parts."""
-    IA, pA = _articulated(r, lv, b, w, t, SV, SM)
+    """The up pass of (one-dof) body ``b`` in set ``t`` from its articulated inertia and bias force
+    ``IA``, ``pA``: ``U``, ``u``, ``D^-1`` and its parent's parts."""
     tau = joint_force(r, b, qv, qdv, st.action[w * r.na + r.aidx[b]], st.strength[w])
     Ub, ub, Dinv, Ia, pa = joint_articulate(r, b, IA, pA, SV[t, _S, b, w], SV[t, _C, b, w], tau,
                                             st.dt * float(st.implicit))  # fmt: skip
@@ -456,7 +458,17 @@ def _segment_up(
         b = lv.seg_body[end - 1 - j]
         qv = _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b])
         qdv = _state(st.qd_in, st.qd_buf, st, s, w * r.nd + r.didx[b])
-        _joint_up(r, lv, st, b, w, t, qv, qdv, SV, SM, SF)
+        # a body above the segment's last has one child, the body below it; the last one has the
+        # child segments' first bodies, or none in a leaf segment (reads of zero rows skipped)
+        IA = SM[t, _IA, b, w]
+        pA = SV[t, _PA, b, w]
+        if j > 0:
+            c = lv.seg_body[end - j]
+            IA = IA + SM[t, _IC, c, w]
+            pA = pA + SV[t, _PC, c, w]
+        elif lv.seg_leaf[g] == 0:
+            IA, pA = _articulated(lv, b, w, t, SV, SM)
+        _joint_up(r, st, b, w, t, qv, qdv, IA, pA, SV, SM, SF)
 
 
 @wp.kernel
@@ -504,7 +516,7 @@ def levels_root_kernel(
     for k in range(lv.root_up_start, lv.root_up_end):
         _segment_up(r, lv, st, lv.order[k], w, t, s, SV, SM, SF)
     if r.floating != 0:
-        IA, pA = _articulated(r, lv, 0, w, t, SV, SM)
+        IA, pA = _articulated(lv, 0, w, t, SV, SM)
         acc0 = solve6(IA + r.root_arm[0], -pA)
         SV[t, _ACC, 0, w] = acc0
         X0, V0 = free_root_read(st.q_in, st.qd_in, st.q_buf, st.qd_buf, s, _slot_in(st, s), w * r.nq, w * r.nd)
@@ -516,7 +528,8 @@ def levels_root_kernel(
             b = r.origin_body - j
             qv = _state(st.q_in, st.q_buf, st, s, w * r.nq + r.qidx[b])
             qdv = _state(st.qd_in, st.qd_buf, st, s, w * r.nd + r.didx[b])
-            _joint_up(r, lv, st, b, w, t, qv, qdv, SV, SM, SF)
+            IA, pA = _articulated(lv, b, w, t, SV, SM)
+            _joint_up(r, st, b, w, t, qv, qdv, IA, pA, SV, SM, SF)
         for b in range(r.origin_body + 1):
             _joint_down(r, st, b, w, t, s, SV, SF)
     if s < st.num_substeps - 1:
