@@ -282,13 +282,16 @@ def _joint_motion_rows(
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
 ):  # fmt: skip
     """Motion subspace, twist, velocity-product acceleration and acceleration at ``qdd = 0`` of
-    (one-dof) body ``b`` in set ``t``, from its parent's rows (about the origin ``o``)."""
+    (one-dof) body ``b`` in set ``t``, from its parent's rows (about the origin ``o``); returns
+    the twist and that acceleration (as written)."""
     p = r.parent[b]
     Sb, vb, cb = joint_motion(r, b, X[t, p, w], o, qv, qdv, SV[t, _V, p, w])
+    ab = SV[t, _AB, p, w] + cb
     SV[t, _S, b, w] = Sb
     SV[t, _V, b, w] = vb
     SV[t, _C, b, w] = cb
-    SV[t, _AB, b, w] = SV[t, _AB, p, w] + cb
+    SV[t, _AB, b, w] = ab
+    return vb, ab
 
 
 @wp.func
@@ -297,28 +300,32 @@ def _joint_frame(
     X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
 ):  # fmt: skip
     """Kinematics of (one-dof) body ``b`` in set ``t`` from its parent's rows: its pose, then
-    :func:`_joint_motion_rows`."""
-    X[t, b, w] = joint_pose(r, b, X[t, r.parent[b], w], qv)
-    _joint_motion_rows(r, b, w, t, o, qv, qdv, X, SV)
+    :func:`_joint_motion_rows`; returns the pose, twist and acceleration at ``qdd = 0`` (as
+    written, so that :func:`_body_forces` need not read them back)."""
+    Xb = joint_pose(r, b, X[t, r.parent[b], w], qv)
+    X[t, b, w] = Xb
+    vb, ab = _joint_motion_rows(r, b, w, t, o, qv, qdv, X, SV)
+    return Xb, vb, ab
 
 
 @wp.func
 def _body_forces(
     r: Robot, lv: Levels, st: Step, b: int, w: int, t: int, o: wp.vec3,
-    X: wp.array3d(dtype=wp.transform), SV: wp.array4d(dtype=wp.spatial_vector),
-    SM: wp.array4d(dtype=wp.spatial_matrix),
+    Xb: wp.transform, vb: wp.spatial_vector, ab: wp.spatial_vector,
+    SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
 ):  # fmt: skip
-    """Body ``b``'s own rows in set ``t``: its rigid inertia and bias force (gravity included),
-    then its contact points' wrenches and implicit terms added (atomically, by this thread only)."""
+    """Body ``b``'s own rows in set ``t`` from its pose ``Xb``, twist ``vb`` and acceleration at
+    ``qdd = 0`` ``ab``: its rigid inertia and bias force (gravity included), then its contact
+    points' wrenches and implicit terms added (atomically, by this thread only)."""
     Ib = wp.spatial_matrix()
     pb = wp.spatial_vector()
     if r.mass[b] > 0.0:
-        Ib, pb = body_rigid(r, b, X[t, b, w], o, SV[t, _V, b, w])
+        Ib, pb = body_rigid(r, b, Xb, o, vb)
     SM[t, _IA, b, w] = Ib
     SV[t, _PA, b, w] = pb
     dt_imp = st.dt * float(st.implicit)
     for i in range(lv.c_start[b], lv.c_start[b + 1]):
-        fc, cc, rc = ground_contact(X[t, b, w], lv.cpoint[i], lv.cradius[i], o, SV[t, _V, b, w], SV[t, _AB, b, w],
+        fc, cc, rc = ground_contact(Xb, lv.cpoint[i], lv.cradius[i], o, vb, ab,
                                     st.ke[w], st.kd[w], st.kf[w], st.mu[w], dt_imp)  # fmt: skip
         wp.atomic_sub(SV, t, _PA, b, w, fc)
         if st.implicit != 0:
@@ -425,7 +432,7 @@ def _root_frames(
             qdv = _state(st.qd_in, st.qd_buf, st, s, w * r.nd + r.didx[b])
             _joint_motion_rows(r, b, w, t, o, qv, qdv, X, SV)
     for b in range(r.origin_body + 1):
-        _body_forces(r, lv, st, b, w, t, o, X, SV, SM)
+        _body_forces(r, lv, st, b, w, t, o, X[t, b, w], SV[t, _V, b, w], SV[t, _AB, b, w], SV, SM)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -486,8 +493,8 @@ def levels_first_level_kernel(
         b = lv.seg_body[j]
         qv = st.q_in[w * r.nq + r.qidx[b]]
         qdv = st.qd_in[w * r.nd + r.didx[b]]
-        _joint_frame(r, b, w, 0, o, qv, qdv, X, SV)
-        _body_forces(r, lv, st, b, w, 0, o, X, SV, SM)
+        Xb, vb, ab = _joint_frame(r, b, w, 0, o, qv, qdv, X, SV)
+        _body_forces(r, lv, st, b, w, 0, o, Xb, vb, ab, SV, SM)
     if lv.seg_leaf[g] != 0:
         _segment_up(r, lv, st, g, w, 0, 0, SV, SM, SF)
 
@@ -552,8 +559,8 @@ def levels_down_kernel(
         qn, qdn = _joint_down(r, st, b, w, t, s, SV, SF)
         if not last:
             o = O[tn, w]
-            _joint_frame(r, b, w, tn, o, qn, qdn, X, SV)
-            _body_forces(r, lv, st, b, w, tn, o, X, SV, SM)
+            Xb, vb, ab = _joint_frame(r, b, w, tn, o, qn, qdn, X, SV)
+            _body_forces(r, lv, st, b, w, tn, o, Xb, vb, ab, SV, SM)
     if not last and lv.seg_leaf[g] != 0:
         _segment_up(r, lv, st, g, w, tn, s + 1, SV, SM, SF)
 
