@@ -98,11 +98,9 @@ def main(argv: list[str] | None = None) -> dict:
         with parts["value_targets"]:
             trainer.loss.value_targets(data)
         fit = trainer.critic_fit
-        flat_td = data.select(*fit.keys).reshape(-1)
-        flat = {k: flat_td.get(k) for k in fit.keys}
-        perms = fit._shuffles(flat_td.shape[0], flat_td.device)
+        inputs = fit._inputs(data)  # the eager fit, whose ops a CUDA graph would hold as its nodes
         with parts["critic_fit"]:
-            fit._fit(flat, perms)
+            fit._fit(*inputs)
         minibatch_steps = fit.iterations * fit.minibatches
     result = {
         "meta": {"env": args.env, "device": args.device, "num_envs": cfg.num_envs, "horizon": cfg.horizon,

@@ -590,6 +590,7 @@ def test_a_graph_window_picks_the_level_solver_for_ant_and_humanoid():
     def env_kwargs(env, device="cuda:0", world_size=1, **overrides):
         cfg = SHACConfig.for_env(env, **overrides)
         trainer = SimpleNamespace(config=cfg, device=torch.device(device), dist=SimpleNamespace(world_size=world_size))
+        trainer._replays_window = lambda: SHACTrainer._replays_window(trainer)
         return SHACTrainer._env_kwargs(trainer)
 
     assert env_kwargs("ant") == {"solver": "levels"}

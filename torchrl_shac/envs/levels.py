@@ -334,20 +334,28 @@ def _body_forces(
 
 
 @wp.func
-def _articulated(
-    lv: Levels, b: int, w: int, t: int,
+def _plus_children(
+    lv: Levels, b: int, w: int, t: int, IA: wp.spatial_matrix, pA: wp.spatial_vector,
     SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
 ):  # fmt: skip
-    """Body ``b``'s articulated inertia and bias force in set ``t``: its own rows plus all its
-    children's parts (unrolled; padding rows are zero). :func:`_segment_up` reads only the one
-    child of a body inside a segment, and none for a leaf."""
-    IA = SM[t, _IA, b, w]
-    pA = SV[t, _PA, b, w]
+    """``IA``, ``pA`` (body ``b``'s own rows in set ``t``) plus all its children's parts
+    (unrolled; padding rows are zero)."""
     for k in range(MAX_CHILDREN):
         c = lv.children[b, k]
         IA = IA + SM[t, _IC, c, w]
         pA = pA + SV[t, _PC, c, w]
     return IA, pA
+
+
+@wp.func
+def _articulated(
+    lv: Levels, b: int, w: int, t: int,
+    SV: wp.array4d(dtype=wp.spatial_vector), SM: wp.array4d(dtype=wp.spatial_matrix),
+):  # fmt: skip
+    """Body ``b``'s articulated inertia and bias force in set ``t``: its own rows plus all its
+    children's parts. :func:`_segment_up` reads only the one child of a body inside a segment,
+    and none for a leaf."""
+    return _plus_children(lv, b, w, t, SM[t, _IA, b, w], SV[t, _PA, b, w], SV, SM)
 
 
 @wp.func
@@ -474,7 +482,7 @@ def _segment_up(
             IA = IA + SM[t, _IC, c, w]
             pA = pA + SV[t, _PC, c, w]
         elif lv.seg_leaf[g] == 0:
-            IA, pA = _articulated(lv, b, w, t, SV, SM)
+            IA, pA = _plus_children(lv, b, w, t, IA, pA, SV, SM)
         _joint_up(r, st, b, w, t, qv, qdv, IA, pA, SV, SM, SF)
 
 

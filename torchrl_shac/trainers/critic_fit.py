@@ -155,18 +155,23 @@ class CriticFit:
             mean = total / self.minibatches
         return mean
 
-    # ------------------------------------------------------------------ the call
-    def __call__(self, data: TensorDictBase) -> torch.Tensor:
-        """Fit the critic on ``data`` (a detached rollout holding the critic's inputs and
-        ``value_target``); returns the mean minibatch loss of the last pass (a 0-dim tensor, not
-        synchronised)."""
+    def _inputs(self, data: TensorDictBase) -> tuple[dict, torch.Tensor]:
+        """What :meth:`_fit` takes: ``data``'s critic inputs and targets flattened to ``[n, ...]``
+        (key -> tensor), and this fit's shuffles (one permutation of ``n`` per pass)."""
         flat_td = data.select(*self.keys).reshape(-1)
         n = flat_td.shape[0]
         if n % self.minibatches:
             raise ValueError(f"the data's {n} samples do not split into {self.minibatches} equal minibatches.")
         flat = {k: flat_td.get(k) for k in self.keys}
-        device = next(iter(flat.values())).device
-        perms = self._shuffles(n, device)
+        return flat, self._shuffles(n, next(iter(flat.values())).device)
+
+    # ------------------------------------------------------------------ the call
+    def __call__(self, data: TensorDictBase) -> torch.Tensor:
+        """Fit the critic on ``data`` (a detached rollout holding the critic's inputs and
+        ``value_target``); returns the mean minibatch loss of the last pass (a 0-dim tensor, not
+        synchronised)."""
+        flat, perms = self._inputs(data)
+        n, device = perms.shape[1], perms.device
         self._calls += 1
         if not self.cuda_graph or device.type != "cuda":
             return self._fit(flat, perms)

@@ -165,8 +165,8 @@ class SHACTrainer(TrainingLoop):
             minibatches=cfg.critic_minibatches, max_grad_norm=cfg.grad_norm, cuda_graph=graph,
             average_gradients=None if graph else self.dist.average_gradients,
         )
-        self.window = ActorWindow(self.env, self.actor, self.loss, horizon=cfg.horizon,  # eager on the CPU
-                                  cuda_graph=cfg.window_cuda_graph and self.dist.world_size == 1)
+        self.window = ActorWindow(self.env, self.actor, self.loss, horizon=cfg.horizon,
+                                  cuda_graph=self._replays_window())
         name = f"{cfg.env}_{cfg.optimizer}_s{cfg.seed}"
         self.logger = make_logger(cfg.logger, name, self.out_dir, wandb_project=cfg.wandb_project) \
             if self.dist.is_main else None
@@ -408,15 +408,19 @@ class SHACTrainer(TrainingLoop):
     def _progress_desc(self) -> str:
         return f"{self.config.env} {self.config.optimizer}"
 
+    def _replays_window(self) -> bool:
+        """Whether the actor's window is replayed from a CUDA graph (``window_cuda_graph`` on a
+        CUDA device, one process; eager on the CPU and under torchrun)."""
+        return self.config.window_cuda_graph and self.device.type == "cuda" and self.dist.world_size == 1
+
     def _env_kwargs(self) -> dict[str, Any]:
         """``config.env_kwargs``, plus the env's :data:`~torchrl_shac.trainers.config.GRAPH_WINDOW_SOLVERS`
         entry as ``solver`` when none is named and the window will be replayed from a CUDA graph."""
         cfg = self.config
         kwargs = dict(cfg.env_kwargs)
-        graph_window = cfg.window_cuda_graph and self.device.type == "cuda" and self.dist.world_size == 1
-        if "solver" not in kwargs and graph_window and cfg.env in GRAPH_WINDOW_SOLVERS:
+        if "solver" not in kwargs and self._replays_window() and cfg.env in GRAPH_WINDOW_SOLVERS:
             kwargs["solver"] = GRAPH_WINDOW_SOLVERS[cfg.env]
         return kwargs
 
     def _summary_extra(self) -> dict[str, Any]:
-        return {"optimizer": self.config.optimizer, "solver": getattr(self.env.base_env, "solver", None)}
+        return {"optimizer": self.config.optimizer, "solver": getattr(_base_env(self.env), "solver", None)}
