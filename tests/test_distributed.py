@@ -72,21 +72,27 @@ def test_two_ranks_equal_each_other_and_one_process_with_all_worlds(tmp_path):
     assert not (tmp_path / "single" / "ddp").exists()
 
 
+def _torchrun(args: list[str], env: dict[str, str]) -> None:
+    """Run ``torchrun --standalone`` (its rendezvous picks a free port) and show both ranks' output on failure."""
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", *args]
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, (f"torchrun exited with {done.returncode}\n--- stdout (end) ---\n"
+                                  f"{done.stdout[-4000:]}\n--- stderr (end) ---\n{done.stderr[-8000:]}")
+
+
 @pytest.mark.timeout(900)
 def test_torchrun_example_runs_and_resumes(tmp_path):
     out = tmp_path / "run"
-    base = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port",
-            str(_free_port()), str(ROOT / "examples" / "train_shac_asam.py"), "--num-envs", "4", "--horizon", "4",
+    base = [str(ROOT / "examples" / "train_shac_asam.py"), "--num-envs", "4", "--horizon", "4",
             "--critic-minibatches", "2", "--critic-iterations", "1", "--eval-envs", "2", "--device", "cpu",
             "--out", str(out), "--progress-bar", "false", "--checkpoint-interval", "1"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    subprocess.run([*base, "--epochs", "2"], check=True, cwd=ROOT, env=env, capture_output=True, timeout=600)
+    _torchrun([*base, "--epochs", "2"], env)
     first = json.loads((out / "summary.json").read_text())
     assert first["world_size"] == 2 and first["epochs"] == 2
-    subprocess.run([*base, "--epochs", "3"], check=True, cwd=ROOT, env=env, capture_output=True, timeout=600)
+    _torchrun([*base, "--epochs", "3"], env)
     second = json.loads((out / "summary.json").read_text())
     assert second["epochs"] == 3 and second["env_steps"] == 3 * 4 * 4 * 2
-
 
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])
