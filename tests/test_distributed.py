@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 import os
 import socket
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
 import torch.multiprocessing as mp
+from subprocesses import run_ok
 
 ROOT = Path(__file__).resolve().parents[1]
 PER_RANK = 4
@@ -74,10 +74,8 @@ def test_two_ranks_equal_each_other_and_one_process_with_all_worlds(tmp_path):
 
 def _torchrun(args: list[str], env: dict[str, str]) -> None:
     """Run ``torchrun --standalone`` (its rendezvous picks a free port) and show both ranks' output on failure."""
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", *args]
-    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, (f"torchrun exited with {done.returncode}\n--- stdout (end) ---\n"
-                                  f"{done.stdout[-4000:]}\n--- stderr (end) ---\n{done.stderr[-8000:]}")
+    run_ok([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", *args], cwd=ROOT,
+           env=env, timeout=600)
 
 
 @pytest.mark.timeout(900)

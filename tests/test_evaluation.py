@@ -7,6 +7,7 @@ import re
 
 import pytest
 import torch
+from subprocesses import run_ok
 
 from torchrl_shac.envs import make_env
 from torchrl_shac.evaluation import (
@@ -129,7 +130,6 @@ def test_robustness_study_and_cli(trained, tmp_path, capsys):
         cli_main(["--env", "cartpole_swingup", "--policy", "no_equals_sign", "--out", str(tmp_path / "x")])
     assert "--policy 'no_equals_sign': expected LABEL=PATH" in capsys.readouterr().err
     # a machine without matplotlib still writes results and a report; figures are redrawn later
-    import subprocess
     import sys
 
     study = tmp_path / "study"
@@ -137,7 +137,7 @@ def test_robustness_study_and_cli(trained, tmp_path, capsys):
     code = ("import sys; sys.modules['matplotlib'] = None\n"
             "from torchrl_shac.evaluation import write_figures_and_report\n"
             f"write_figures_and_report({str(study)!r})")
-    done = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=300)
+    done = run_ok([sys.executable, "-c", code], timeout=300)
     assert "no figures" in done.stderr and not (study / "cartpole_swingup_action_noise.png").exists()
     assert "Reward vs action noise" in (study / "report.md").read_text()
     from torchrl_shac.evaluation.__main__ import console_main
@@ -150,7 +150,6 @@ def test_robustness_study_and_cli(trained, tmp_path, capsys):
 def test_reproduce_paper_quick_end_to_end(tmp_path, monkeypatch, capsys):
     """One command trains SHAC, SHAC-ASAM, PPO (and a rho sweep), runs the study and writes the report."""
     import os
-    import subprocess
     import sys
     from pathlib import Path
 
@@ -159,8 +158,8 @@ def test_reproduce_paper_quick_end_to_end(tmp_path, monkeypatch, capsys):
     args = ["--env", "cartpole_swingup", "--quick", "--seeds", "1", "--rho-sweep", "0.5", "--out", str(out),
             "--jobs", "2"]
     # two trainings at once on a 2-core machine: one torch thread each (with two each, they ran ~20x slower)
-    subprocess.run([sys.executable, str(root / "examples" / "reproduce_paper.py"), *args], check=True, cwd=root,
-                   capture_output=True, timeout=900, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    run_ok([sys.executable, str(root / "examples" / "reproduce_paper.py"), *args], cwd=root, timeout=900,
+           env={**os.environ, "OMP_NUM_THREADS": "1"})
     report = (out / "report.md").read_text()
     for section in ["Reward vs action noise", "Measured sharpness", "rho sweep", "Training time", "PPO", "SHAC-ASAM"]:
         assert section in report, section

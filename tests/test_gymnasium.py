@@ -9,7 +9,6 @@ reference implementation of each :class:`gymnasium.vector.AutoresetMode`.
 from __future__ import annotations
 
 import math
-import subprocess
 import sys
 import warnings
 
@@ -19,6 +18,7 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env, data_equivalence
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from subprocesses import run_ok
 from torchrl.envs import TransformedEnv
 
 import torchrl_shac  # noqa: F401  (registers the ids)
@@ -46,7 +46,7 @@ def test_import_registers_ids_without_heavy_imports():
         "ids = [i for i in gymnasium.registry if i.startswith('torchrl_shac/')]\n"
         "print(sorted(ids), 'newton' in sys.modules, 'torchrl_shac.gym.vector_env' in sys.modules)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    out = run_ok([sys.executable, "-c", code], timeout=120)
     assert out.stdout.strip() == f"{sorted(GYMNASIUM_IDS)} False False"
     assert set(GYMNASIUM_IDS) == {"torchrl_shac/CartpoleSwingUp-v0", "torchrl_shac/Ant-v0", "torchrl_shac/Humanoid-v0"}
 

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+from subprocesses import run_ok
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
 
 from torchrl_shac.envs import make_env
@@ -166,7 +166,7 @@ def test_example_script_writes_summary(tmp_path):
     cmd = [sys.executable, str(ROOT / "examples" / "train_ppo.py"), "--epochs", "2", "--num-envs", "8",
            "--horizon", "4", "--num-minibatches", "2", "--eval-envs", "2", "--seed", "3", "--device", "cpu",
            "--out", str(out), "--progress-bar", "false"]
-    proc = subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    proc = run_ok(cmd, cwd=ROOT, timeout=600)
     printed = json.loads(proc.stdout)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algorithm"] == "ppo" and summary["epochs"] == 2 and summary["seed"] == 3

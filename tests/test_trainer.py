@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+from subprocesses import run_ok
 
 from torchrl_shac.trainers import SHACConfig, SHACTrainer, config_from_args
 from torchrl_shac.trainers.shac import OBS_NORM_KEY
@@ -326,7 +326,7 @@ def test_main_job_learns_cartpole(tmp_path):
     out = tmp_path / "ex"
     cmd = [sys.executable, str(ROOT / "examples" / "train_shac_asam.py"), "--epochs", "30", "--eval-interval", "10",
            "--eval-envs", "8", "--seed", "3", "--device", "cpu", "--out", str(out), "--progress-bar", "false"]
-    subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True, timeout=900)
+    run_ok(cmd, cwd=ROOT, timeout=900)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["optimizer"] == "asam" and summary["epochs"] == 30 and summary["seed"] == 3
     assert summary["config"]["rho"] == 0.1 and summary["config"]["num_envs"] == 32, "the CPU defaults of the main job"
