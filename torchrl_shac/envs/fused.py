@@ -372,114 +372,232 @@ class _Model:
         self.contacts = contact_points_from_shapes(b)
 
 
+def _emit_free_root_kinematics(m: _Model, emit, I8: str) -> None:
+    """The FREE root's pose, the solve frame's origin ``o`` at its COM, its twist and bias acceleration."""
+    emit(f"{I8}# FREE root: origin of the solve frame at its COM, twist (v_com, w)")
+    emit(f"{I8}X_0 = wp.transform(wp.vec3(q_0, q_1, q_2), wp.quat(q_3, q_4, q_5, q_6))")
+    emit(f"{I8}o = wp.transform_point(X_0, {_vec3(m.com[0])})")
+    emit(f"{I8}v_0 = wp.spatial_vector(wp.vec3(qd_0, qd_1, qd_2), wp.vec3(qd_3, qd_4, qd_5))")
+    emit(f"{I8}ab_0 = wp.spatial_vector()")
+
+
+def _emit_body_kinematics(m: _Model, emit, I8: str, b: int) -> list[str]:
+    """Jointed body ``b``'s pose ``X_b``, motion subspace columns (returned, by name), twist ``v_b``,
+    velocity-product term ``c_b`` and bias acceleration ``ab_b``, from its parent's ``X_p``,
+    ``v_p``, ``ab_p``, the origin ``o`` and its coordinates ``q_i``, ``qd_i`` (names in scope)."""
+    kind, lin, ang = m.kind[b]
+    k = lin + ang
+    p = m.parent[b]
+    qs, ds = m.q_start[b], m.qd_start[b]
+    ax = [m.axis[ds + i] for i in range(k)]
+    ql = [f"q_{qs + i}" for i in range(k)]
+    qdl = [f"qd_{ds + i}" for i in range(k)]
+    emit(f"{I8}# body {b} (joint with {lin} prismatic and {ang} rotational axes, parent {p})")
+    # forward kinematics
+    parent_X = f"X_{p}" if p >= 0 else None
+    emit(f"{I8}Xj_{b} = " + (f"wp.transform_multiply({parent_X}, {_transform(m.X_p[b])})" if parent_X
+                              else _transform(m.X_p[b])))  # fmt: skip
+    emit(f"{I8}Rj_{b} = wp.transform_get_rotation(Xj_{b})")
+    if lin:
+        emit(f"{I8}pos_{b} = " + " + ".join(f"{_vec3(ax[i])} * {ql[i]}" for i in range(lin)))
+    else:
+        emit(f"{I8}pos_{b} = wp.vec3()")
+    axa, qa, qda = ax[lin:], ql[lin:], qdl[lin:]
+    if ang == 0:
+        emit(f"{I8}rot_{b} = wp.quat_identity()")
+    elif ang == 1:
+        emit(f"{I8}rot_{b} = wp.quat_from_axis_angle({_vec3(axa[0])}, {qa[0]})")
+        emit(f"{I8}l_{b}_0 = {_vec3(axa[0])}")
+    elif ang == 2:
+        emit(f"{I8}rot_{b}, _unused_{b} = compute_2d_rotational_dofs({_vec3(axa[0])}, {_vec3(axa[1])}, "
+             f"{qa[0]}, {qa[1]}, 0.0, 0.0)")  # fmt: skip
+        emit(f"{I8}l_{b}_0, l_{b}_1 = transform_2d_rotational_axes({_vec3(axa[0])}, {_vec3(axa[1])}, {qa[0]})")
+    else:
+        emit(f"{I8}rot_{b}, _unused_{b} = compute_3d_rotational_dofs({_vec3(axa[0])}, {_vec3(axa[1])}, "
+             f"{_vec3(axa[2])}, {qa[0]}, {qa[1]}, {qa[2]}, 0.0, 0.0, 0.0)")  # fmt: skip
+        emit(f"{I8}l_{b}_0, l_{b}_1, l_{b}_2 = transform_3d_rotational_axes({_vec3(axa[0])}, {_vec3(axa[1])}, "
+             f"{_vec3(axa[2])}, {qa[0]}, {qa[1]})")  # fmt: skip
+    emit(f"{I8}X_{b} = wp.transform_multiply(wp.transform_multiply(Xj_{b}, wp.transform(pos_{b}, rot_{b})), "
+         f"{_transform(m.X_c_inv[b])})")  # fmt: skip
+    if b == 0:  # world-attached root: the solve frame's origin at the root body's COM
+        emit(f"{I8}o = wp.transform_point(X_0, {_vec3(m.com[0])})")
+    # motion subspace (world axes, about the solve origin) and velocity-product terms
+    emit(f"{I8}ra_{b} = wp.transform_get_translation(Xj_{b}) + wp.quat_rotate(Rj_{b}, pos_{b}) - o")
+    S: list[str] = []
+    for i in range(lin):
+        emit(f"{I8}S_{b}_{i} = wp.spatial_vector(wp.quat_rotate(Rj_{b}, {_vec3(ax[i])}), wp.vec3())")
+        S.append(f"S_{b}_{i}")
+    for i in range(ang):
+        emit(f"{I8}a_{b}_{i} = wp.quat_rotate(Rj_{b}, l_{b}_{i})")
+        emit(f"{I8}S_{b}_{lin + i} = wp.spatial_vector(wp.cross(ra_{b}, a_{b}_{i}), a_{b}_{i})")
+        S.append(f"S_{b}_{lin + i}")
+    # apparent derivative of S (Newton's jcalc_motion): angular axes moved by the preceding
+    # angular dofs and carried by the prismatic ones
+    capp_ang = [
+        f"wp.cross(a_{b}_{i}, a_{b}_{j}) * ({qda[i]} * {qda[j]})" for i in range(ang) for j in range(i + 1, ang)
+    ]
+    emit(f"{I8}cw_{b} = " + (" + ".join(capp_ang) if capp_ang else "wp.vec3()"))
+    if lin and ang:
+        v_lin = " + ".join(f"wp.quat_rotate(Rj_{b}, {_vec3(ax[i])}) * {ql_d}" for i, ql_d in enumerate(qdl[:lin]))
+        w_ang = " + ".join(f"a_{b}_{i} * {qda[i]}" for i in range(ang))
+        emit(f"{I8}capp_{b} = wp.spatial_vector(wp.cross({v_lin}, {w_ang}) + wp.cross(ra_{b}, cw_{b}), cw_{b})")
+    else:
+        emit(f"{I8}capp_{b} = wp.spatial_vector(wp.cross(ra_{b}, cw_{b}), cw_{b})")
+    vj = " + ".join(f"S_{b}_{i} * {qdl[i]}" for i in range(k))
+    emit(f"{I8}vj_{b} = {vj}")
+    emit(f"{I8}v_{b} = " + (f"v_{p} + vj_{b}" if p >= 0 else f"vj_{b}"))
+    emit(f"{I8}c_{b} = crm(v_{b}, vj_{b}) + capp_{b}")
+    emit(f"{I8}ab_{b} = " + (f"ab_{p} + c_{b}" if p >= 0 else f"c_{b}"))
+    return S
+
+
+def _emit_body_dynamics(m: _Model, emit, I8: str, b: int, *, dynamics: bool) -> None:
+    """Body ``b``'s rigid inertia ``I_b`` and bias force ``p_b`` (gravity ``g`` included) with its
+    contact points' wrenches and implicit terms; without ``dynamics``, its contact wrench about its
+    COM, written to ``wrench``."""
+    if not dynamics:
+        emit(f"{I8}cm_{b} = wp.transform_point(X_{b}, {_vec3(m.com[b])}) - o")
+    else:
+        # inertia and bias force
+        emit(f"{I8}R_{b} = wp.quat_to_matrix(wp.transform_get_rotation(X_{b}))")
+        emit(f"{I8}cm_{b} = wp.transform_point(X_{b}, {_vec3(m.com[b])}) - o")
+        emit(f"{I8}I_{b} = spatial_inertia_at({_f(m.mass[b])}, cm_{b}, "
+             f"R_{b} @ {_mat33(m.inertia[b])} @ wp.transpose(R_{b}))")  # fmt: skip
+        emit(f"{I8}fg_{b} = g * {_f(m.mass[b])}")
+        emit(f"{I8}p_{b} = crf(v_{b}, I_{b} @ v_{b}) - wp.spatial_vector(fg_{b}, wp.cross(cm_{b}, fg_{b}))")
+    # contacts of this body
+    ct = m.contacts
+    pts = [i for i in range(ct.count) if int(ct.body[i]) == b]
+    for i in pts:
+        emit(f"{I8}fc_{i}, cc_{i}, rc_{i} = ground_contact(X_{b}, {_vec3(ct.point[i])}, {_f(ct.radius[i])}, o, "
+             f"v_{b}, ab_{b}, ke, kd, kf, mu, dt_imp)")  # fmt: skip
+    if not dynamics:
+        f = " + ".join(f"fc_{i}" for i in pts) if pts else "wp.spatial_vector()"
+        emit(f"{I8}f_{b} = {f}")
+        emit(f"{I8}wrench[w * NB + {b}] = wp.spatial_vector(wp.spatial_top(f_{b}), "
+             f"wp.spatial_bottom(f_{b}) - wp.cross(cm_{b}, wp.spatial_top(f_{b})))")  # fmt: skip
+    elif pts:
+        emit(f"{I8}p_{b} = p_{b} - (" + " + ".join(f"fc_{i}" for i in pts) + ")")
+        if m.implicit:
+            for i in pts:
+                emit(f"{I8}Bc_{i}, Dc_{i} = contact_inertia_blocks(cc_{i}, rc_{i})")
+            emit(f"{I8}I_{b} = I_{b} + spatial_from_blocks(" + " + ".join(f"cc_{i}" for i in pts) + ", "
+                 + " + ".join(f"Bc_{i}" for i in pts) + ", " + " + ".join(f"Dc_{i}" for i in pts) + ")")
+
+
 def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool) -> dict[int, list[str]]:
     """Pass 1: forward kinematics, twists, bias accelerations and contacts, root to leaves; with
     ``dynamics`` also the body inertias and bias forces (``I_b``, ``p_b``), else the contact
     wrenches about each body's COM (written to ``wrench``)."""
     S_names: dict[int, list[str]] = {}  # body -> motion subspace column names
     if m.floating:
-        emit(f"{I8}# FREE root: origin of the solve frame at its COM, twist (v_com, w)")
-        emit(f"{I8}X_0 = wp.transform(wp.vec3(q_0, q_1, q_2), wp.quat(q_3, q_4, q_5, q_6))")
-        emit(f"{I8}o = wp.transform_point(X_0, {_vec3(m.com[0])})")
-        emit(f"{I8}v_0 = wp.spatial_vector(wp.vec3(qd_0, qd_1, qd_2), wp.vec3(qd_3, qd_4, qd_5))")
-        emit(f"{I8}ab_0 = wp.spatial_vector()")
+        _emit_free_root_kinematics(m, emit, I8)
     for b in range(m.nb):
-        kind, lin, ang = m.kind[b]
-        if kind == "free":
-            continue
-        k = lin + ang
-        p = m.parent[b]
-        qs, ds = m.q_start[b], m.qd_start[b]
-        ax = [m.axis[ds + i] for i in range(k)]
-        ql = [f"q_{qs + i}" for i in range(k)]
-        qdl = [f"qd_{ds + i}" for i in range(k)]
-        emit(f"{I8}# body {b} (joint with {lin} prismatic and {ang} rotational axes, parent {p})")
-        # forward kinematics
-        parent_X = f"X_{p}" if p >= 0 else None
-        emit(f"{I8}Xj_{b} = " + (f"wp.transform_multiply({parent_X}, {_transform(m.X_p[b])})" if parent_X
-                                  else _transform(m.X_p[b])))  # fmt: skip
-        emit(f"{I8}Rj_{b} = wp.transform_get_rotation(Xj_{b})")
-        if lin:
-            emit(f"{I8}pos_{b} = " + " + ".join(f"{_vec3(ax[i])} * {ql[i]}" for i in range(lin)))
-        else:
-            emit(f"{I8}pos_{b} = wp.vec3()")
-        axa, qa, qda = ax[lin:], ql[lin:], qdl[lin:]
-        if ang == 0:
-            emit(f"{I8}rot_{b} = wp.quat_identity()")
-        elif ang == 1:
-            emit(f"{I8}rot_{b} = wp.quat_from_axis_angle({_vec3(axa[0])}, {qa[0]})")
-            emit(f"{I8}l_{b}_0 = {_vec3(axa[0])}")
-        elif ang == 2:
-            emit(f"{I8}rot_{b}, _unused_{b} = compute_2d_rotational_dofs({_vec3(axa[0])}, {_vec3(axa[1])}, "
-                 f"{qa[0]}, {qa[1]}, 0.0, 0.0)")  # fmt: skip
-            emit(f"{I8}l_{b}_0, l_{b}_1 = transform_2d_rotational_axes({_vec3(axa[0])}, {_vec3(axa[1])}, {qa[0]})")
-        else:
-            emit(f"{I8}rot_{b}, _unused_{b} = compute_3d_rotational_dofs({_vec3(axa[0])}, {_vec3(axa[1])}, "
-                 f"{_vec3(axa[2])}, {qa[0]}, {qa[1]}, {qa[2]}, 0.0, 0.0, 0.0)")  # fmt: skip
-            emit(f"{I8}l_{b}_0, l_{b}_1, l_{b}_2 = transform_3d_rotational_axes({_vec3(axa[0])}, {_vec3(axa[1])}, "
-                 f"{_vec3(axa[2])}, {qa[0]}, {qa[1]})")  # fmt: skip
-        emit(f"{I8}X_{b} = wp.transform_multiply(wp.transform_multiply(Xj_{b}, wp.transform(pos_{b}, rot_{b})), "
-             f"{_transform(m.X_c_inv[b])})")  # fmt: skip
-        if b == 0:  # world-attached root: the solve frame's origin at the root body's COM
-            emit(f"{I8}o = wp.transform_point(X_0, {_vec3(m.com[0])})")
-        # motion subspace (world axes, about the solve origin) and velocity-product terms
-        emit(f"{I8}ra_{b} = wp.transform_get_translation(Xj_{b}) + wp.quat_rotate(Rj_{b}, pos_{b}) - o")
-        S_names[b] = []
-        for i in range(lin):
-            emit(f"{I8}S_{b}_{i} = wp.spatial_vector(wp.quat_rotate(Rj_{b}, {_vec3(ax[i])}), wp.vec3())")
-            S_names[b].append(f"S_{b}_{i}")
-        for i in range(ang):
-            emit(f"{I8}a_{b}_{i} = wp.quat_rotate(Rj_{b}, l_{b}_{i})")
-            emit(f"{I8}S_{b}_{lin + i} = wp.spatial_vector(wp.cross(ra_{b}, a_{b}_{i}), a_{b}_{i})")
-            S_names[b].append(f"S_{b}_{lin + i}")
-        # apparent derivative of S (Newton's jcalc_motion): angular axes moved by the preceding
-        # angular dofs and carried by the prismatic ones
-        capp_ang = [
-            f"wp.cross(a_{b}_{i}, a_{b}_{j}) * ({qda[i]} * {qda[j]})" for i in range(ang) for j in range(i + 1, ang)
-        ]
-        emit(f"{I8}cw_{b} = " + (" + ".join(capp_ang) if capp_ang else "wp.vec3()"))
-        if lin and ang:
-            v_lin = " + ".join(f"wp.quat_rotate(Rj_{b}, {_vec3(ax[i])}) * {ql_d}" for i, ql_d in enumerate(qdl[:lin]))
-            w_ang = " + ".join(f"a_{b}_{i} * {qda[i]}" for i in range(ang))
-            emit(f"{I8}capp_{b} = wp.spatial_vector(wp.cross({v_lin}, {w_ang}) + wp.cross(ra_{b}, cw_{b}), cw_{b})")
-        else:
-            emit(f"{I8}capp_{b} = wp.spatial_vector(wp.cross(ra_{b}, cw_{b}), cw_{b})")
-        vj = " + ".join(f"S_{b}_{i} * {qdl[i]}" for i in range(k))
-        emit(f"{I8}vj_{b} = {vj}")
-        emit(f"{I8}v_{b} = " + (f"v_{p} + vj_{b}" if p >= 0 else f"vj_{b}"))
-        emit(f"{I8}c_{b} = crm(v_{b}, vj_{b}) + capp_{b}")
-        emit(f"{I8}ab_{b} = " + (f"ab_{p} + c_{b}" if p >= 0 else f"c_{b}"))
+        if m.kind[b][0] != "free":
+            S_names[b] = _emit_body_kinematics(m, emit, I8, b)
     for b in range(m.nb):
-        if not dynamics:
-            emit(f"{I8}cm_{b} = wp.transform_point(X_{b}, {_vec3(m.com[b])}) - o")
-        else:
-            # inertia and bias force
-            emit(f"{I8}R_{b} = wp.quat_to_matrix(wp.transform_get_rotation(X_{b}))")
-            emit(f"{I8}cm_{b} = wp.transform_point(X_{b}, {_vec3(m.com[b])}) - o")
-            emit(f"{I8}I_{b} = spatial_inertia_at({_f(m.mass[b])}, cm_{b}, "
-                 f"R_{b} @ {_mat33(m.inertia[b])} @ wp.transpose(R_{b}))")  # fmt: skip
-            emit(f"{I8}fg_{b} = g * {_f(m.mass[b])}")
-            emit(f"{I8}p_{b} = crf(v_{b}, I_{b} @ v_{b}) - wp.spatial_vector(fg_{b}, wp.cross(cm_{b}, fg_{b}))")
-        # contacts of this body
-        ct = m.contacts
-        pts = [i for i in range(ct.count) if int(ct.body[i]) == b]
-        for i in pts:
-            emit(f"{I8}fc_{i}, cc_{i}, rc_{i} = ground_contact(X_{b}, {_vec3(ct.point[i])}, {_f(ct.radius[i])}, o, "
-                 f"v_{b}, ab_{b}, ke, kd, kf, mu, dt_imp)")  # fmt: skip
-        if not dynamics:
-            f = " + ".join(f"fc_{i}" for i in pts) if pts else "wp.spatial_vector()"
-            emit(f"{I8}f_{b} = {f}")
-            emit(f"{I8}wrench[w * NB + {b}] = wp.spatial_vector(wp.spatial_top(f_{b}), "
-                 f"wp.spatial_bottom(f_{b}) - wp.cross(cm_{b}, wp.spatial_top(f_{b})))")  # fmt: skip
-        elif pts:
-            emit(f"{I8}p_{b} = p_{b} - (" + " + ".join(f"fc_{i}" for i in pts) + ")")
-            if m.implicit:
-                for i in pts:
-                    emit(f"{I8}Bc_{i}, Dc_{i} = contact_inertia_blocks(cc_{i}, rc_{i})")
-                emit(f"{I8}I_{b} = I_{b} + spatial_from_blocks(" + " + ".join(f"cc_{i}" for i in pts) + ", "
-                     + " + ".join(f"Bc_{i}" for i in pts) + ", " + " + ".join(f"Dc_{i}" for i in pts) + ")")
-
+        _emit_body_dynamics(m, emit, I8, b, dynamics=dynamics)
     return S_names
+
+
+def _emit_joint_forces(m: _Model, emit, I8: str, b: int, act_dof: dict[int, str]) -> None:
+    """Jointed body ``b``'s generalized forces ``tau_d``: passive forces plus the actuation
+    ``act_dof[d]`` of its actuated dofs."""
+    _, lin, ang = m.kind[b]
+    qs, ds = m.q_start[b], m.qd_start[b]
+    for i in range(lin + ang):
+        d, c = ds + i, qs + i
+        terms = [
+            f"joint_passive_force(q_{c}, qd_{d}, {_f(m.lower[d])}, {_f(m.upper[d])}, {_f(m.limit_ke[d])}, "
+            f"{_f(m.limit_kd[d])}, {_f(m.damping[d])}, {_f(m.stiffness[d])}, {_f(m.rest_q[c])})"
+        ]
+        if d in act_dof:
+            terms.append(act_dof[d])
+        emit(f"{I8}tau_{d} = " + " + ".join(terms))
+
+
+def _emit_body_articulate(m: _Model, emit, I8: str, b: int, kids: Sequence[int], S: Sequence[str]) -> None:
+    """Body ``b``'s articulated inertia ``IA_b`` and bias force ``pA_b`` (its own plus its children's
+    ``Ia_c``, ``pa_c``), then for a jointed body ``U_b_i``, ``u_b_i``, ``Dinv_b``, ``V_b_i`` and, but
+    for a world-attached root, the parts its parent gets, ``Ia_b`` and ``pa_b``."""
+    if kids:
+        emit(f"{I8}IA_{b} = I_{b} + " + " + ".join(f"Ia_{c}" for c in kids))
+        emit(f"{I8}pA_{b} = p_{b} + " + " + ".join(f"pa_{c}" for c in kids))
+    else:
+        emit(f"{I8}IA_{b} = I_{b}")
+        emit(f"{I8}pA_{b} = p_{b}")
+    if m.kind[b][0] == "free":
+        return
+    _, lin, ang = m.kind[b]
+    k = lin + ang
+    ds = m.qd_start[b]
+    for i in range(k):
+        emit(f"{I8}U_{b}_{i} = IA_{b} @ {S[i]}")
+        emit(f"{I8}u_{b}_{i} = tau_{ds + i} - wp.dot({S[i]}, pA_{b})")
+    diag = [f"{_f(m.armature[ds + i])} + dt_imp * {_f(m.damping[ds + i])}" for i in range(k)]
+    if k == 1:
+        emit(f"{I8}Dinv_{b} = 1.0 / (wp.dot({S[0]}, U_{b}_0) + {diag[0]})")
+        emit(f"{I8}V_{b}_0 = U_{b}_0 * Dinv_{b}")
+    else:
+        entries = []
+        for r in range(k):
+            for c in range(k):
+                e = f"wp.dot({S[r]}, U_{b}_{c})"
+                if r == c:
+                    e += f" + {diag[r]}"
+                entries.append(e)
+        emit(f"{I8}Dinv_{b} = wp.inverse(wp.mat{k}{k}({', '.join(entries)}))")
+        for r in range(k):
+            emit(f"{I8}V_{b}_{r} = " + " + ".join(f"U_{b}_{c} * Dinv_{b}[{r}, {c}]" for c in range(k)))
+    if b == 0:
+        return  # a world-attached root: nothing to pass on
+    emit(f"{I8}Ia_{b} = IA_{b} - (" + " + ".join(f"wp.outer(U_{b}_{r}, V_{b}_{r})" for r in range(k)) + ")")
+    emit(f"{I8}pa_{b} = pA_{b} + Ia_{b} @ c_{b} + " + " + ".join(f"V_{b}_{r} * u_{b}_{r}" for r in range(k)))
+
+
+def _emit_body_accel(m: _Model, emit, I8: str, b: int, S: Sequence[str]) -> None:
+    """Jointed body ``b``'s joint accelerations ``qdd_d`` and spatial acceleration ``acc_b`` from its
+    parent's ``acc_p`` (the world's is zero)."""
+    _, lin, ang = m.kind[b]
+    k = lin + ang
+    ds = m.qd_start[b]
+    p = m.parent[b]
+    emit(f"{I8}ap_{b} = " + (f"acc_{p} + c_{b}" if p >= 0 else f"c_{b}"))  # the world does not accelerate
+    if k == 1:
+        emit(f"{I8}qdd_{ds} = Dinv_{b} * (u_{b}_0 - wp.dot(U_{b}_0, ap_{b}))")
+    else:
+        for r in range(k):
+            emit(f"{I8}e_{b}_{r} = u_{b}_{r} - wp.dot(U_{b}_{r}, ap_{b})")
+        for r in range(k):
+            emit(f"{I8}qdd_{ds + r} = " + " + ".join(f"Dinv_{b}[{r}, {c}] * e_{b}_{c}" for c in range(k)))
+    emit(f"{I8}acc_{b} = ap_{b} + " + " + ".join(f"{S[r]} * qdd_{ds + r}" for r in range(k)))
+
+
+def _emit_free_root_update(m: _Model, emit, I8: str) -> tuple[list[str], list[str]]:
+    """Semi-implicit Euler of a FREE root at its COM; returns the new coordinates' and rates' expressions."""
+    emit(f"{I8}# semi-implicit Euler; the FREE root at its COM (Newton's FREE joint)")
+    emit(f"{I8}w0 = wp.vec3(qd_3, qd_4, qd_5)")
+    emit(f"{I8}vc0 = wp.vec3(qd_0, qd_1, qd_2)")
+    emit(f"{I8}w_new = w0 + wp.spatial_bottom(acc_0) * dt")
+    emit(f"{I8}vc_new = vc0 + (wp.spatial_top(acc_0) + wp.cross(w0, vc0)) * dt")
+    emit(f"{I8}r0 = wp.quat(q_3, q_4, q_5, q_6)")
+    emit(f"{I8}r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))")
+    emit(f"{I8}x_new = o + vc_new * dt - wp.quat_rotate(r_new, {_vec3(m.com[0])})")
+    return (["x_new[0]", "x_new[1]", "x_new[2]", "r_new[0]", "r_new[1]", "r_new[2]", "r_new[3]"],
+            ["vc_new[0]", "vc_new[1]", "vc_new[2]", "w_new[0]", "w_new[1]", "w_new[2]"])  # fmt: skip
+
+
+def _emit_body_update(m: _Model, emit, I8: str, b: int) -> tuple[list[str], list[str]]:
+    """Semi-implicit Euler of jointed body ``b``'s dofs (``qdn_d``, ``qn_c``); returns their names."""
+    _, lin, ang = m.kind[b]
+    qs, ds = m.q_start[b], m.qd_start[b]
+    outs_q, outs_qd = [], []
+    for i in range(lin + ang):
+        emit(f"{I8}qdn_{ds + i} = qd_{ds + i} + qdd_{ds + i} * dt")
+        emit(f"{I8}qn_{qs + i} = q_{qs + i} + qdn_{ds + i} * dt")
+        outs_q.append(f"qn_{qs + i}")
+        outs_qd.append(f"qdn_{ds + i}")
+    return outs_q, outs_qd
 
 
 def generate_kernel_source(
@@ -556,57 +674,13 @@ def generate_kernel_source(
     # ---- joint forces
     emit(f"{I8}# generalized forces of the joints")
     for b in jointed:
-        _, lin, ang = m.kind[b]
-        qs, ds = m.q_start[b], m.qd_start[b]
-        for i in range(lin + ang):
-            d, c = ds + i, qs + i
-            terms = [
-                f"joint_passive_force(q_{c}, qd_{d}, {_f(m.lower[d])}, {_f(m.upper[d])}, {_f(m.limit_ke[d])}, "
-                f"{_f(m.limit_kd[d])}, {_f(m.damping[d])}, {_f(m.stiffness[d])}, {_f(m.rest_q[c])})"
-            ]
-            if d in act_dof:
-                terms.append(act_dof[d])
-            emit(f"{I8}tau_{d} = " + " + ".join(terms))
+        _emit_joint_forces(m, emit, I8, b, act_dof)
 
     # ---- pass 2: articulated inertias, leaves to root
     children = {b: [c for c in range(1, nb) if m.parent[c] == b] for b in range(nb)}
     emit(f"{I8}# articulated-body inertias, leaves to root")
     for b in range(nb - 1, -1, -1):
-        kids = children[b]
-        if kids:
-            emit(f"{I8}IA_{b} = I_{b} + " + " + ".join(f"Ia_{c}" for c in kids))
-            emit(f"{I8}pA_{b} = p_{b} + " + " + ".join(f"pa_{c}" for c in kids))
-        else:
-            emit(f"{I8}IA_{b} = I_{b}")
-            emit(f"{I8}pA_{b} = p_{b}")
-        if m.kind[b][0] == "free":
-            continue
-        _, lin, ang = m.kind[b]
-        k = lin + ang
-        ds = m.qd_start[b]
-        S = S_names[b]
-        for i in range(k):
-            emit(f"{I8}U_{b}_{i} = IA_{b} @ {S[i]}")
-            emit(f"{I8}u_{b}_{i} = tau_{ds + i} - wp.dot({S[i]}, pA_{b})")
-        diag = [f"{_f(m.armature[ds + i])} + dt_imp * {_f(m.damping[ds + i])}" for i in range(k)]
-        if k == 1:
-            emit(f"{I8}Dinv_{b} = 1.0 / (wp.dot({S[0]}, U_{b}_0) + {diag[0]})")
-            emit(f"{I8}V_{b}_0 = U_{b}_0 * Dinv_{b}")
-        else:
-            entries = []
-            for r in range(k):
-                for c in range(k):
-                    e = f"wp.dot({S[r]}, U_{b}_{c})"
-                    if r == c:
-                        e += f" + {diag[r]}"
-                    entries.append(e)
-            emit(f"{I8}Dinv_{b} = wp.inverse(wp.mat{k}{k}({', '.join(entries)}))")
-            for r in range(k):
-                emit(f"{I8}V_{b}_{r} = " + " + ".join(f"U_{b}_{c} * Dinv_{b}[{r}, {c}]" for c in range(k)))
-        if b == 0:
-            break  # a world-attached root: nothing to pass on
-        emit(f"{I8}Ia_{b} = IA_{b} - (" + " + ".join(f"wp.outer(U_{b}_{r}, V_{b}_{r})" for r in range(k)) + ")")
-        emit(f"{I8}pa_{b} = pA_{b} + Ia_{b} @ c_{b} + " + " + ".join(f"V_{b}_{r} * u_{b}_{r}" for r in range(k)))
+        _emit_body_articulate(m, emit, I8, b, children[b], S_names.get(b, ()))
 
     # ---- pass 3: accelerations, root to leaves
     emit(f"{I8}# accelerations, root to leaves")
@@ -616,44 +690,19 @@ def generate_kernel_source(
              f"{', '.join(arm0[r] if r == c else '0.0' for r in range(6) for c in range(6))})")  # fmt: skip
         emit(f"{I8}acc_0 = solve6(D_0, -pA_0)")
     for b in jointed:
-        _, lin, ang = m.kind[b]
-        k = lin + ang
-        ds = m.qd_start[b]
-        p = m.parent[b]
-        emit(f"{I8}ap_{b} = " + (f"acc_{p} + c_{b}" if p >= 0 else f"c_{b}"))  # the world does not accelerate
-        if k == 1:
-            emit(f"{I8}qdd_{ds} = Dinv_{b} * (u_{b}_0 - wp.dot(U_{b}_0, ap_{b}))")
-        else:
-            for r in range(k):
-                emit(f"{I8}e_{b}_{r} = u_{b}_{r} - wp.dot(U_{b}_{r}, ap_{b})")
-            for r in range(k):
-                emit(f"{I8}qdd_{ds + r} = " + " + ".join(f"Dinv_{b}[{r}, {c}] * e_{b}_{c}" for c in range(k)))
-        emit(f"{I8}acc_{b} = ap_{b} + " + " + ".join(f"{S_names[b][r]} * qdd_{ds + r}" for r in range(k)))
+        _emit_body_accel(m, emit, I8, b, S_names[b])
 
     # ---- integration
     outs_q: list[str] = []
     outs_qd: list[str] = []
     if m.floating:
-        emit(f"{I8}# semi-implicit Euler; the FREE root at its COM (Newton's FREE joint)")
-        emit(f"{I8}w0 = wp.vec3(qd_3, qd_4, qd_5)")
-        emit(f"{I8}vc0 = wp.vec3(qd_0, qd_1, qd_2)")
-        emit(f"{I8}w_new = w0 + wp.spatial_bottom(acc_0) * dt")
-        emit(f"{I8}vc_new = vc0 + (wp.spatial_top(acc_0) + wp.cross(w0, vc0)) * dt")
-        emit(f"{I8}r0 = wp.quat(q_3, q_4, q_5, q_6)")
-        emit(f"{I8}r_new = wp.normalize(r0 + wp.quat(w_new, 0.0) * r0 * (0.5 * dt))")
-        emit(f"{I8}x_new = o + vc_new * dt - wp.quat_rotate(r_new, {_vec3(m.com[0])})")
-        outs_q += ["x_new[0]", "x_new[1]", "x_new[2]", "r_new[0]", "r_new[1]", "r_new[2]", "r_new[3]"]
-        outs_qd += ["vc_new[0]", "vc_new[1]", "vc_new[2]", "w_new[0]", "w_new[1]", "w_new[2]"]
+        outs_q, outs_qd = _emit_free_root_update(m, emit, I8)
     else:
         emit(f"{I8}# semi-implicit Euler")
     for b in jointed:
-        _, lin, ang = m.kind[b]
-        qs, ds = m.q_start[b], m.qd_start[b]
-        for i in range(lin + ang):
-            emit(f"{I8}qdn_{ds + i} = qd_{ds + i} + qdd_{ds + i} * dt")
-            emit(f"{I8}qn_{qs + i} = q_{qs + i} + qdn_{ds + i} * dt")
-            outs_q.append(f"qn_{qs + i}")
-            outs_qd.append(f"qdn_{ds + i}")
+        bq, bqd = _emit_body_update(m, emit, I8, b)
+        outs_q += bq
+        outs_qd += bqd
     assert len(outs_q) == nq and len(outs_qd) == nd
     emit(f"{I8}if s < num_substeps - 1:")
     for i, e in enumerate(outs_q):
