@@ -381,17 +381,17 @@ def _emit_free_root_kinematics(m: _Model, emit, I8: str) -> None:
     emit(f"{I8}ab_0 = wp.spatial_vector()")
 
 
-def _emit_body_kinematics(m: _Model, emit, I8: str, b: int) -> list[str]:
+def _emit_body_kinematics(m: _Model, emit, I8: str, b: int, *, qv: str = "q", qdv: str = "qd") -> list[str]:
     """Jointed body ``b``'s pose ``X_b``, motion subspace columns (returned, by name), twist ``v_b``,
     velocity-product term ``c_b`` and bias acceleration ``ab_b``, from its parent's ``X_p``,
-    ``v_p``, ``ab_p``, the origin ``o`` and its coordinates ``q_i``, ``qd_i`` (names in scope)."""
+    ``v_p``, ``ab_p``, the origin ``o`` and its coordinates ``{qv}_i``, ``{qdv}_i`` (names in scope)."""
     kind, lin, ang = m.kind[b]
     k = lin + ang
     p = m.parent[b]
     qs, ds = m.q_start[b], m.qd_start[b]
     ax = [m.axis[ds + i] for i in range(k)]
-    ql = [f"q_{qs + i}" for i in range(k)]
-    qdl = [f"qd_{ds + i}" for i in range(k)]
+    ql = [f"{qv}_{qs + i}" for i in range(k)]
+    qdl = [f"{qdv}_{ds + i}" for i in range(k)]
     emit(f"{I8}# body {b} (joint with {lin} prismatic and {ang} rotational axes, parent {p})")
     # forward kinematics
     parent_X = f"X_{p}" if p >= 0 else None
@@ -500,15 +500,17 @@ def _emit_kinematics(m: _Model, emit, I8: str, *, dynamics: bool) -> dict[int, l
     return S_names
 
 
-def _emit_joint_forces(m: _Model, emit, I8: str, b: int, act_dof: dict[int, str]) -> None:
-    """Jointed body ``b``'s generalized forces ``tau_d``: passive forces plus the actuation
-    ``act_dof[d]`` of its actuated dofs."""
+def _emit_joint_forces(
+    m: _Model, emit, I8: str, b: int, act_dof: dict[int, str], *, qv: str = "q", qdv: str = "qd"
+) -> None:
+    """Jointed body ``b``'s generalized forces ``tau_d`` (from ``{qv}_c``, ``{qdv}_d``): passive
+    forces plus the actuation ``act_dof[d]`` of its actuated dofs."""
     _, lin, ang = m.kind[b]
     qs, ds = m.q_start[b], m.qd_start[b]
     for i in range(lin + ang):
         d, c = ds + i, qs + i
         terms = [
-            f"joint_passive_force(q_{c}, qd_{d}, {_f(m.lower[d])}, {_f(m.upper[d])}, {_f(m.limit_ke[d])}, "
+            f"joint_passive_force({qv}_{c}, {qdv}_{d}, {_f(m.lower[d])}, {_f(m.upper[d])}, {_f(m.limit_ke[d])}, "
             f"{_f(m.limit_kd[d])}, {_f(m.damping[d])}, {_f(m.stiffness[d])}, {_f(m.rest_q[c])})"
         ]
         if d in act_dof:
@@ -555,21 +557,22 @@ def _emit_body_articulate(m: _Model, emit, I8: str, b: int, kids: Sequence[int],
     emit(f"{I8}pa_{b} = pA_{b} + Ia_{b} @ c_{b} + " + " + ".join(f"V_{b}_{r} * u_{b}_{r}" for r in range(k)))
 
 
-def _emit_body_accel(m: _Model, emit, I8: str, b: int, S: Sequence[str]) -> None:
+def _emit_body_accel(m: _Model, emit, I8: str, b: int, S: Sequence[str], *, pre: str = "") -> None:
     """Jointed body ``b``'s joint accelerations ``qdd_d`` and spatial acceleration ``acc_b`` from its
-    parent's ``acc_p`` (the world's is zero)."""
+    parent's ``acc_p`` (the world's is zero) and its ``{pre}c_b``, ``{pre}U_b_i``, ``{pre}u_b_i``,
+    ``{pre}Dinv_b``."""
     _, lin, ang = m.kind[b]
     k = lin + ang
     ds = m.qd_start[b]
     p = m.parent[b]
-    emit(f"{I8}ap_{b} = " + (f"acc_{p} + c_{b}" if p >= 0 else f"c_{b}"))  # the world does not accelerate
+    emit(f"{I8}ap_{b} = " + (f"acc_{p} + {pre}c_{b}" if p >= 0 else f"{pre}c_{b}"))  # the world does not accelerate
     if k == 1:
-        emit(f"{I8}qdd_{ds} = Dinv_{b} * (u_{b}_0 - wp.dot(U_{b}_0, ap_{b}))")
+        emit(f"{I8}qdd_{ds} = {pre}Dinv_{b} * ({pre}u_{b}_0 - wp.dot({pre}U_{b}_0, ap_{b}))")
     else:
         for r in range(k):
-            emit(f"{I8}e_{b}_{r} = u_{b}_{r} - wp.dot(U_{b}_{r}, ap_{b})")
+            emit(f"{I8}e_{b}_{r} = {pre}u_{b}_{r} - wp.dot({pre}U_{b}_{r}, ap_{b})")
         for r in range(k):
-            emit(f"{I8}qdd_{ds + r} = " + " + ".join(f"Dinv_{b}[{r}, {c}] * e_{b}_{c}" for c in range(k)))
+            emit(f"{I8}qdd_{ds + r} = " + " + ".join(f"{pre}Dinv_{b}[{r}, {c}] * e_{b}_{c}" for c in range(k)))
     emit(f"{I8}acc_{b} = ap_{b} + " + " + ".join(f"{S[r]} * qdd_{ds + r}" for r in range(k)))
 
 
@@ -598,6 +601,32 @@ def _emit_body_update(m: _Model, emit, I8: str, b: int) -> tuple[list[str], list
         outs_q.append(f"qn_{qs + i}")
         outs_qd.append(f"qdn_{ds + i}")
     return outs_q, outs_qd
+
+
+def _emit_contact_wrench_kernel(m: _Model, emit) -> None:
+    """The diagnostics kernel ``contact_wrench_kernel``: the contact wrenches of a state (forward only)."""
+    I4 = "    "
+    emit("")
+    emit("")
+    emit("@wp.kernel(enable_backward=False)")
+    emit("def contact_wrench_kernel(")
+    emit("    joint_q: wp.array(dtype=wp.float32),")
+    emit("    joint_qd: wp.array(dtype=wp.float32),")
+    emit("    contact_ke: wp.array(dtype=wp.float32),")
+    emit("    contact_kd: wp.array(dtype=wp.float32),")
+    emit("    contact_kf: wp.array(dtype=wp.float32),")
+    emit("    contact_mu: wp.array(dtype=wp.float32),")
+    emit("    wrench: wp.array(dtype=wp.spatial_vector),")
+    emit("):")
+    emit(f"{I4}w = wp.tid()")
+    for k in ("ke", "kd", "kf", "mu"):
+        emit(f"{I4}{k} = contact_{k}[w]")
+    emit(f"{I4}dt_imp = 0.0")
+    for i in range(m.nq):
+        emit(f"{I4}q_{i} = joint_q[w * NQ + {i}]")
+    for i in range(m.nd):
+        emit(f"{I4}qd_{i} = joint_qd[w * ND + {i}]")
+    _emit_kinematics(m, emit, I4, dynamics=False)
 
 
 def generate_kernel_source(
@@ -714,28 +743,7 @@ def generate_kernel_source(
         emit(f"{I8}{I4}q_out[w * NQ + {i}] = {e}")
     for i, e in enumerate(outs_qd):
         emit(f"{I8}{I4}qd_out[w * ND + {i}] = {e}")
-    # ---- diagnostics: contact wrenches of a state (forward only)
-    emit("")
-    emit("")
-    emit("@wp.kernel(enable_backward=False)")
-    emit("def contact_wrench_kernel(")
-    emit("    joint_q: wp.array(dtype=wp.float32),")
-    emit("    joint_qd: wp.array(dtype=wp.float32),")
-    emit("    contact_ke: wp.array(dtype=wp.float32),")
-    emit("    contact_kd: wp.array(dtype=wp.float32),")
-    emit("    contact_kf: wp.array(dtype=wp.float32),")
-    emit("    contact_mu: wp.array(dtype=wp.float32),")
-    emit("    wrench: wp.array(dtype=wp.spatial_vector),")
-    emit("):")
-    emit(f"{I4}w = wp.tid()")
-    for k in ("ke", "kd", "kf", "mu"):
-        emit(f"{I4}{k} = contact_{k}[w]")
-    emit(f"{I4}dt_imp = 0.0")
-    for i in range(nq):
-        emit(f"{I4}q_{i} = joint_q[w * NQ + {i}]")
-    for i in range(nd):
-        emit(f"{I4}qd_{i} = joint_qd[w * ND + {i}]")
-    _emit_kinematics(m, emit, I4, dynamics=False)
+    _emit_contact_wrench_kernel(m, emit)
     return "\n".join(L) + "\n"
 
 

@@ -26,6 +26,7 @@ from torchrl_shac.envs._bridge import to_warp, warp_view
 from torchrl_shac.envs.articulation import ArticulatedSim, ArticulationSolver
 from torchrl_shac.envs.base import WarpEnv, resolve_device
 from torchrl_shac.envs.fused import FusedArticulatedSim
+from torchrl_shac.envs.fused_levels import FusedLevelSim
 from torchrl_shac.envs.levels import LevelArticulatedSim
 from torchrl_shac.envs.table import TableArticulatedSim
 
@@ -35,6 +36,7 @@ SOLVER_CLASSES: dict[str, type[ArticulationSolver]] = {
     "newton": ArticulatedSim,
     "table": TableArticulatedSim,
     "levels": LevelArticulatedSim,
+    "fused_levels": FusedLevelSim,
 }
 SOLVERS = tuple(SOLVER_CLASSES)
 

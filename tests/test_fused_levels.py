@@ -1,0 +1,96 @@
+"""The generated level kernels (``solver="fused_levels"``) against the fused solver (CPU).
+
+Both integrate the fused solver's model from the same generated per-body code; the level kernels
+spread each world's substep over a thread per segment and a launch per segment level, so states
+and gradients agree to float32 rounding (on this CPU they were bitwise equal for the Ant and the
+Humanoid when written).
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from fd_helpers import assert_same_gradients, assert_same_states, make_test_env, solver_pair
+
+from torchrl_shac.envs.fused import FusedArticulatedSim
+from torchrl_shac.envs.fused_levels import FusedLevelSim, SegmentPlan
+
+
+@pytest.mark.parametrize("name, implicit", [("ant", True), ("ant", False), ("humanoid", True)])
+def test_same_states_as_fused(name, implicit):
+    env = make_test_env(name, num_envs=4)
+    td = env.reset()  # stochastic init: feet on or near the ground, random joint angles and rates
+    q, qd = td["state", "joint_q"], td["state", "joint_qd"]
+    params = {k: td["params", k] for k in env.param_keys}
+    actions = torch.rand(6, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    sims = solver_pair(env, (FusedArticulatedSim, FusedLevelSim), env.sim.substeps, implicit)
+    assert_same_states(sims, actions, q, qd, params)
+
+
+@pytest.mark.parametrize("name, steps, rtol", [("ant", 3, 1e-4), ("humanoid", 2, 1e-2)])
+def test_same_gradients_as_fused(name, steps, rtol):
+    """Gradients of a short rollout's return w.r.t. the actions, the initial state and every
+    physics parameter (in contact), through the tape of the level kernels' launches."""
+    assert_same_gradients(name, ("fused", "fused_levels"), steps, settle=4, rtol=rtol)
+
+
+def test_recording_does_not_change_the_step():
+    """Recording (a row set per substep) and not recording (two alternating sets) give the same states."""
+    env = make_test_env("ant", num_envs=2, solver="fused_levels")
+    td = env.reset()
+    td["action"] = torch.rand(2, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    with torch.no_grad():
+        a = env.step(td.clone())
+    td_rec = td.clone()
+    td_rec["action"] = td["action"].clone().requires_grad_(True)
+    b = env.step(td_rec)
+    for k in ("joint_q", "joint_qd"):
+        assert torch.equal(a["next", "state", k], b["next", "state", k].detach())
+
+
+@pytest.mark.parametrize("name, segments, levels, leaf", [
+    ("ant", [[1, 2], [3, 4], [5, 6], [7, 8]], [[0, 1, 2, 3]], [True] * 4),  # a leg (hip, ankle) per thread
+    # the abdomen (waist, pelvis) above the two legs (thigh, shin, foot), and the two arms (upper, lower)
+    ("humanoid", [[1, 2], [3, 4, 5], [6, 7, 8], [9, 10], [11, 12]], [[0, 3, 4], [1, 2]],
+     [False, True, True, True, True]),
+])  # fmt: skip
+def test_segment_plan(name, segments, levels, leaf):
+    env = make_test_env(name, num_envs=1, solver="fused_levels")
+    plan = env.sim.plan
+    assert plan.segments == segments and plan.levels == levels and plan.leaf == leaf
+    nl = len(levels)
+    assert env.sim.launches_per_step == nl + env.sim.substeps * (1 + nl)
+
+
+def test_segment_plan_of_a_chain_and_a_fork():
+    # root 0 with a chain 1-2 that forks into 3 and 4-5
+    plan = SegmentPlan([-1, 0, 1, 2, 2, 4])
+    assert plan.segments == [[1, 2], [3], [4, 5]]
+    assert plan.level == [1, 2, 2] and plan.leaf == [False, True, True] and plan.levels == [[0], [1, 2]]
+
+
+def test_contact_wrenches_equal_the_fused_solvers():
+    env = make_test_env("ant", num_envs=3)
+    td = env.reset()
+    q, qd = (td["state", k].contiguous().reshape(-1) for k in ("joint_q", "joint_qd"))
+    q[2::env.sim.coords_per_world] -= 0.3  # root height: every world pressed into the ground
+    params = {k: td["params", k] for k in env.param_keys}
+    import warp as wp
+
+    wparams = {k: wp.from_torch(v.contiguous().reshape(-1)) for k, v in params.items()}
+    fused, levels = solver_pair(env, (FusedArticulatedSim, FusedLevelSim), env.sim.substeps)
+    fa, fb = (wp.to_torch(s.contact_wrenches(wp.from_torch(q), wp.from_torch(qd), wparams)) for s in (fused, levels))
+    assert fa.abs().max() > 0 and torch.equal(fa, fb)
+
+
+def test_a_world_attached_root_is_refused():
+    with pytest.raises(ValueError, match="solver='fused_levels': HopperEnv supports"):  # the planar robots' envs
+        make_test_env("hopper", num_envs=1, solver="fused_levels")
+    env = make_test_env("hopper", num_envs=1, solver="table")
+    with pytest.raises(NotImplementedError, match="solver='fused_levels' needs a FREE root"):
+        solver_pair(env, (FusedLevelSim,), env.sim.substeps)
+
+
+def test_block_dim_is_checked():
+    with pytest.raises(ValueError, match="block_dim must be None or an int"):
+        make_test_env("ant", num_envs=1, solver="fused_levels", solver_options={"block_dim": 0})
