@@ -1,6 +1,8 @@
-"""Registers, per-thread local memory (stack frame, spills) and code size of the fused solver's CUDA kernels.
+"""Registers, per-thread local memory (stack frame, spills) and code size of the solvers' CUDA kernels.
 
     python benchmarks/kernel_resources.py --envs ant humanoid [--fast-math] [--out resources.json]
+    python benchmarks/kernel_resources.py --envs ant humanoid --solver fused_levels  # the generated level kernels
+    python benchmarks/kernel_resources.py --solver levels                            # one module for every robot
 
 No GPU needed: Warp's NVRTC writes the generated module's PTX for sm_``--arch``, and the CUDA
 toolkit's ``ptxas -v`` (``--ptxas``, default ``ptxas`` on ``PATH``) reports each kernel's
@@ -68,8 +70,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--envs", nargs="+", default=["ant", "humanoid"])
     p.add_argument("--arch", type=int, default=90)
     p.add_argument("--fast-math", action="store_true", help="the --use_fast_math build (solver_options)")
-    p.add_argument("--solver", choices=["fused", "table"], default="fused",
-                   help="fused: the env's generated module; table: the table-driven module (one for every env)")
+    p.add_argument("--solver", choices=["fused", "table", "levels", "fused_levels"], default="fused",
+                   help="fused, fused_levels: the env's generated module; table, levels: the table-driven or "
+                        "level-parallel module (one for every env; levels at its default 8 threads per block)")
     p.add_argument("--ptxas", default="ptxas")
     p.add_argument("--ptx-version", default="9.0", help="PTX ISA version the installed ptxas accepts")
     p.add_argument("--out", default=None)
@@ -82,10 +85,20 @@ def main(argv: list[str] | None = None) -> list[dict]:
     from torchrl_shac.envs.fused import kernel_module
 
     rows = []
-    # the table solver's module is one for every robot: compiled once, its rows labelled "all"
-    for name in ["all"] if args.solver == "table" else args.envs:
+    # the table and level solvers' modules are one for every robot: compiled once, their rows labelled "all"
+    shared = args.solver in ("table", "levels")
+    for name in ["all"] if shared else args.envs:
         if args.solver == "table":
             import torchrl_shac.envs.table as module
+        elif args.solver == "levels":
+            import torchrl_shac.envs.levels as module
+
+            wp.set_module_options({"block_dim": module.LevelArticulatedSim.DEFAULT_BLOCK_DIM}, module=module)
+        elif args.solver == "fused_levels":
+            from torchrl_shac.envs.fused_levels import FusedLevelSim
+
+            env = make_env(name, num_envs=1, seed=0, solver="fused_levels")
+            module = kernel_module(env.sim.source, cpu=False, block_dim=FusedLevelSim.DEFAULT_BLOCK_DIM)
         else:
             env = make_env(name, num_envs=1, seed=0, solver="fused")
             module = kernel_module(env.sim.source, cpu=False, fast_math=args.fast_math)

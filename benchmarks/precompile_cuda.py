@@ -6,6 +6,7 @@ with ``--envs``, also the locomotion envs' own module (observation and start-sta
     python benchmarks/precompile_cuda.py --table --envs --cache .warp-cache   # the table solver's one module
     python benchmarks/precompile_cuda.py --levels --envs --cache .warp-cache  # the level solver's one module
     python benchmarks/precompile_cuda.py --levels --envs --block-dims 32 64 0 --cache .warp-cache  # per block size
+    python benchmarks/precompile_cuda.py --envs ant humanoid --fused-levels --no-fused --cache .warp-cache
 
 On a GPU machine, ``export WARP_CACHE_PATH=$PWD/.warp-cache`` then finds the generated modules
 compiled (an sm_90 cubin each) instead of spending minutes in NVRTC on the first step. The module
@@ -28,11 +29,14 @@ def main(argv: list[str] | None = None) -> None:
                    help="also compile the table-driven solver's module (solver='table'; one for every robot)")
     p.add_argument("--levels", action="store_true",
                    help="also compile the level-parallel solver's module (solver='levels'; one for every robot)")
+    p.add_argument("--fused-levels", action="store_true",
+                   help="also compile the envs' generated level kernels (solver='fused_levels'; FREE roots only)")
+    p.add_argument("--no-fused", action="store_true", help="skip the envs' fused kernels")
     p.add_argument("--arch", type=int, default=90)
     p.add_argument("--cache", default=".warp-cache", help="Warp kernel cache directory to compile into")
     p.add_argument("--block-dims", nargs="+", type=int, default=[0],
                    help="CUDA block sizes to compile for (0: the solver's default, 256, or 8 for the "
-                        "level solver; a module per size)")
+                        "level solvers; a module per size)")
     p.add_argument("--fast-math", choices=["off", "on", "both"], default="off",
                    help="compile the default build, the --use_fast_math build "
                         "(solver_options={'fast_math': True}), or both")
@@ -63,7 +67,20 @@ def main(argv: list[str] | None = None) -> None:
         wp.compile_aot_module(locomotion, arch=args.arch, use_ptx=False, module_dir=None)
         print(json.dumps({"module": locomotion.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
 
-    for name in args.envs:
+    if args.fused_levels:  # a module per robot (and block size), like the fused kernels
+        from torchrl_shac.envs.fused_levels import FusedLevelSim
+
+        for name in args.envs:
+            env = make_env(name, num_envs=1, seed=0, solver="fused_levels")
+            for block_dim in args.block_dims:
+                bd = block_dim or FusedLevelSim.DEFAULT_BLOCK_DIM
+                module = kernel_module(env.sim.source, cpu=False, block_dim=bd)
+                t0 = time.perf_counter()
+                wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
+                print(json.dumps({"env": name, "solver": "fused_levels", "block_dim": bd, "module": module.__name__,
+                                  "compile_s": time.perf_counter() - t0}), flush=True)
+
+    for name in [] if args.no_fused else args.envs:
         env = make_env(name, num_envs=1, seed=0, solver="fused")
         fast = {"off": [False], "on": [True], "both": [False, True]}[args.fast_math]
         for block_dim in args.block_dims:

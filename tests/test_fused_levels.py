@@ -34,20 +34,6 @@ def test_same_gradients_as_fused(name, steps, rtol):
     assert_same_gradients(name, ("fused", "fused_levels"), steps, settle=4, rtol=rtol)
 
 
-def test_recording_does_not_change_the_step():
-    """Recording (a row set per substep) and not recording (two alternating sets) give the same states."""
-    env = make_test_env("ant", num_envs=2, solver="fused_levels")
-    td = env.reset()
-    td["action"] = torch.rand(2, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
-    with torch.no_grad():
-        a = env.step(td.clone())
-    td_rec = td.clone()
-    td_rec["action"] = td["action"].clone().requires_grad_(True)
-    b = env.step(td_rec)
-    for k in ("joint_q", "joint_qd"):
-        assert torch.equal(a["next", "state", k], b["next", "state", k].detach())
-
-
 @pytest.mark.parametrize("name, segments, levels, leaf", [
     ("ant", [[1, 2], [3, 4], [5, 6], [7, 8]], [[0, 1, 2, 3]], [True] * 4),  # a leg (hip, ankle) per thread
     # the abdomen (waist, pelvis) above the two legs (thigh, shin, foot), and the two arms (upper, lower)

@@ -28,7 +28,7 @@ def _reward_and_action_gradient(env, start):
 
 #: (env, solver): the same solver on both devices (the robots' default differs: table on the CPU, fused on CUDA)
 _DEVICE_CASES = [("cartpole_swingup", None)] + [
-    (n, s) for n in ("ant", "humanoid") for s in ("fused", "table", "levels")
+    (n, s) for n in ("ant", "humanoid") for s in ("fused", "table", "levels", "fused_levels")
 ]
 
 
@@ -92,11 +92,12 @@ def test_levels_segments_match_a_thread_per_body(name):
     torch.testing.assert_close(runs[0][1], runs[1][1], rtol=1e-4, atol=1e-5 * runs[1][1].abs().max().item())
 
 
-@pytest.mark.parametrize("solver", ["table", "levels"])
+@pytest.mark.parametrize("solver", ["table", "levels", "fused_levels"])
 @pytest.mark.parametrize("name", ["ant", "humanoid"])
 def test_table_and_levels_solvers_match_the_fused_solver_on_cuda(name, solver):
-    # the same model in one table-driven kernel, or a launch per tree level (tests/test_table_solver.py,
-    # tests/test_levels_solver.py on the CPU): on the card too
+    # the same model in one table-driven kernel, or a launch per tree level, or the fused solver's code
+    # per segment level (tests/test_table_solver.py, tests/test_levels_solver.py, tests/test_fused_levels.py
+    # on the CPU): on the card too
     start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
     r_t, g_t = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0, solver=solver), start)
     r_f, g_f = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0), start)
@@ -138,6 +139,7 @@ def _window_parts(name: str):
     from test_actor_window import _parts
 
     # short episodes and early termination: worlds reset inside every window; "ant-levels": solver="levels"
+    # (the part after the first "-" names the solver)
     name, _, solver = name.partition("-")
     kw = {"solver": solver} if solver else {}
     return _parts(name, num_envs=64, episode_length=12, device="cuda:0", hidden=(64, 64), **kw)
@@ -159,7 +161,8 @@ def _eager_then_rewind(eager, start, actor, dev, gen):
     return ref, ref_loss, ref_last, ref_grads
 
 
-_WINDOW_CASES = [n for n in ("cartpole_swingup", "ant", "ant-levels") if n.split("-")[0] in list_envs()]
+_WINDOW_CASES = [n for n in ("cartpole_swingup", "ant", "ant-levels", "ant-fused_levels", "humanoid-fused_levels")
+                 if n.split("-")[0] in list_envs()]
 
 
 @pytest.mark.parametrize("name", _WINDOW_CASES)

@@ -42,9 +42,11 @@ def test_same_gradients_as_table(name, steps, rtol, segments):
     assert_same_gradients(name, ("table", "levels"), steps, settle=4, rtol=rtol, options={"segments": segments})
 
 
-def test_recording_does_not_change_the_step():
-    """Recording (a row set per substep) and not recording (two alternating sets) give the same states."""
-    env = make_test_env("ant", num_envs=2, solver="levels")
+@pytest.mark.parametrize("solver", ["levels", "fused_levels"])
+def test_recording_does_not_change_the_step(solver):
+    """Recording (a row set per substep) and not recording (two alternating sets) give the same states
+    (both level-parallel solvers: ``tests/test_fused_levels.py`` for the second's other checks)."""
+    env = make_test_env("ant", num_envs=2, solver=solver)
     td = env.reset()
     td["action"] = torch.rand(2, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
     with torch.no_grad():

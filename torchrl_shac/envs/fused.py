@@ -838,6 +838,23 @@ def substep_buffers(sim: ArticulationSolver, record: bool) -> tuple[wp.array, wp
     return pair
 
 
+def generated_contact_wrenches(
+    sim: ArticulationSolver, module, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]
+) -> wp.array:
+    """``sim.contact_wrenches`` of a solver whose generated ``module`` has the ``contact_wrench_kernel``
+    of :func:`generate_kernel_source` (one thread per world)."""
+    f = wp.zeros(sim.num_envs * sim.bodies_per_world, dtype=wp.spatial_vector, device=sim.device)
+    wp.launch(
+        module.contact_wrench_kernel,
+        dim=sim.num_envs,
+        inputs=[joint_q, joint_qd, params["contact_ke"], params["contact_kd"], params["contact_kf"],
+                params["contact_mu"]],
+        outputs=[f],
+        device=sim.device,
+    )  # fmt: skip
+    return f
+
+
 class FusedArticulatedSim(ArticulationSolver):
     """``num_envs`` copies of one robot, one fused Warp kernel per control step.
 
@@ -879,16 +896,7 @@ class FusedArticulatedSim(ArticulationSolver):
     def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
         """Ground-contact wrenches ``[num_envs * bodies]`` (force, torque about the body COM;
         world frame) of a state: the forces of the next substep. Forward only (diagnostics)."""
-        f = wp.zeros(self.num_envs * self.bodies_per_world, dtype=wp.spatial_vector, device=self.device)
-        wp.launch(
-            self._module.contact_wrench_kernel,
-            dim=self.num_envs,
-            inputs=[joint_q, joint_qd, params["contact_ke"], params["contact_kd"], params["contact_kf"],
-                    params["contact_mu"]],
-            outputs=[f],
-            device=self.device,
-        )  # fmt: skip
-        return f
+        return generated_contact_wrenches(self, self._module, joint_q, joint_qd, params)
 
     def simulate(
         self,

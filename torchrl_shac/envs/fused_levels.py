@@ -66,9 +66,11 @@ from torchrl_shac.envs.fused import (
     _Model,
     _vec3,
     check_block_dim,
+    generated_contact_wrenches,
     kernel_module,
     substep_buffers,
 )
+from torchrl_shac.envs.levels import row_sets
 from torchrl_shac.envs.table import typed_arrays
 
 __all__ = ["FusedLevelSim", "SegmentPlan", "generate_level_kernels_source"]
@@ -470,16 +472,7 @@ class FusedLevelSim(ArticulationSolver):
     def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
         """Ground-contact wrenches ``[num_envs * bodies]`` (force, torque about the body COM; world
         frame) of a state. Forward only (diagnostics)."""
-        f = wp.zeros(self.num_envs * self.bodies_per_world, dtype=wp.spatial_vector, device=self.device)
-        wp.launch(
-            self._module.contact_wrench_kernel,
-            dim=self.num_envs,
-            inputs=[joint_q, joint_qd, params["contact_ke"], params["contact_kd"], params["contact_kf"],
-                    params["contact_mu"]],
-            outputs=[f],
-            device=self.device,
-        )  # fmt: skip
-        return f
+        return generated_contact_wrenches(self, self._module, joint_q, joint_qd, params)
 
     def simulate(
         self,
@@ -494,12 +487,7 @@ class FusedLevelSim(ArticulationSolver):
     ) -> None:
         """One control step (see :meth:`ArticulationSolver.simulate`): the launches of the module docstring."""
         qb, qdb = substep_buffers(self, record)
-        if record:
-            rows = self._rows(self.substeps)
-        else:
-            if self._sets is None:
-                self._sets = self._rows(2)
-            rows = self._sets
+        rows = row_sets(self, record)
         nsets = rows[0].shape[0]
         n, dev = self.num_envs, self.device
         bd = self.block_dim or self.DEFAULT_BLOCK_DIM

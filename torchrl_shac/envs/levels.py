@@ -89,7 +89,7 @@ from torchrl_shac.envs.table import (
     write_state,
 )
 
-__all__ = ["LevelArticulatedSim", "LevelTables"]
+__all__ = ["LevelArticulatedSim", "LevelTables", "row_sets"]
 
 #: most children a body may have (the children's sums are unrolled to this many)
 MAX_CHILDREN = wp.constant(4)
@@ -576,6 +576,17 @@ def levels_down_kernel(
 # ---------------------------------------------------------------------------------------------
 
 
+def row_sets(sim, record: bool) -> tuple[wp.array, ...]:
+    """The row arrays of one control step of a level-parallel solver (``sim._rows(sets)``): a set
+    per substep, fresh, while recording (no launch overwrites what an earlier launch's adjoint
+    reads), else two sets that alternate, kept on ``sim`` (``sim._sets``)."""
+    if record:
+        return sim._rows(sim.substeps)
+    if sim._sets is None:
+        sim._sets = sim._rows(2)
+    return sim._sets
+
+
 class LevelArticulatedSim(TableArticulatedSim):
     """``num_envs`` copies of one robot, a thread per segment and a launch per segment level and pass.
 
@@ -655,13 +666,7 @@ class LevelArticulatedSim(TableArticulatedSim):
     ) -> None:
         """One control step (see :meth:`ArticulationSolver.simulate`): the launches of the module docstring."""
         qb, qdb = substep_buffers(self, record)
-        if record:
-            rows = self._rows(self.substeps)
-        else:
-            if self._sets is None:
-                self._sets = self._rows(2)
-            rows = self._sets
-        X, SV, SM, SF, O = rows
+        X, SV, SM, SF, O = row_sets(self, record)
         nsets = X.shape[0]
         st = Step()
         st.q_in, st.qd_in, st.q_buf, st.qd_buf = joint_q, joint_qd, qb, qdb

@@ -30,7 +30,8 @@ from torchrl_shac.envs.fused_levels import FusedLevelSim
 from torchrl_shac.envs.levels import LevelArticulatedSim
 from torchrl_shac.envs.table import TableArticulatedSim
 
-#: ``solver=`` choices: the fused one-kernel-per-step ABA solver, or Newton's Featherstone kernels
+#: ``solver=`` choices (docs/solvers.md): the fused one-kernel-per-step ABA solver, Newton's Featherstone
+#: kernels, the table-driven kernel, and the two level-parallel solvers
 SOLVER_CLASSES: dict[str, type[ArticulationSolver]] = {
     "fused": FusedArticulatedSim,
     "newton": ArticulatedSim,
@@ -167,7 +168,11 @@ class LocomotionEnv(WarpEnv):
             ``"table"``: :class:`~torchrl_shac.envs.table.TableArticulatedSim`, the same model in one
             table-driven kernel for every robot; ``"newton"``:
             :class:`~torchrl_shac.envs.articulation.ArticulatedSim`, Newton's Featherstone kernels
-            (the reference the fused solver is tested against). ``None`` (default):
+            (the reference the fused solver is tested against); ``"levels"``:
+            :class:`~torchrl_shac.envs.levels.LevelArticulatedSim`, the table solver's model with a
+            thread per segment, and ``"fused_levels"``: :class:`~torchrl_shac.envs.fused_levels.FusedLevelSim`,
+            the fused solver's generated code with a thread per segment (both meant for CUDA graphs;
+            docs/solvers.md). ``None`` (default):
             :attr:`default_solver` of the device type, ``"table"`` on the CPU and ``"fused"`` on
             CUDA, the faster one on each (docs/solvers.md). The two integrate the same model and
             agree to float32 rounding.
