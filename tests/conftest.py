@@ -38,13 +38,15 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 #: the test modules that build the articulated robots (table, fused or Newton kernels): run last in a
 #: full run, after the workers' kernels. A module missing here still passes, compiling for itself.
 ROBOT_MODULES = frozenset({"test_actor_window.py", "test_ant_humanoid.py", "test_benchmarks.py", "test_env_core.py",
-                           "test_fused_solver.py", "test_gpu.py", "test_hopper_cheetah.py",
+                           "test_fused_levels.py", "test_fused_solver.py", "test_gpu.py", "test_hopper_cheetah.py",
                            "test_table_solver.py"})
 #: two workers' jobs, of about equal work (first compiles on a 2-core machine: the table solver,
 #: the robots' CPU default, ~20 s; the docs' pendulum ~5 s, the Newton path ~50 s and the
-#: fused-solver test variants ~45 s, which need it; Cartpole
-#: ~5 s, Humanoid ~65, Ant ~27, Cheetah ~16, Hopper ~9), what the early tests need first
-WORKERS = (("table", "docs_pendulum", "newton", "fused_solver"), ("cartpole", "humanoid", "ant", "cheetah", "hopper"))
+#: fused-solver test variants ~45 s, which need it, the generated level kernels' Ant variants ~45 s;
+#: Cartpole ~5 s, Humanoid ~65, Ant ~27, Cheetah ~16, Hopper ~9, the Humanoid's level kernels ~45 s),
+#: what the early tests need first
+WORKERS = (("table", "docs_pendulum", "newton", "fused_solver", "fused_levels_ant"),
+           ("cartpole", "humanoid", "ant", "cheetah", "hopper", "fused_levels_humanoid"))
 
 _workers: list[dict] = []
 _logs: list[Path] = []

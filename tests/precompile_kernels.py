@@ -16,7 +16,9 @@ Jobs: ``cartpole`` (its env's kernels), ``ant``, ``humanoid``, ``hopper``, ``che
 solver's kernel of each robot); ``newton`` (Newton's Featherstone path and its forward kinematics, as
 ``solver="newton"`` and the Newton reference in ``test_fused_solver.py`` use them); ``fused_solver``
 (the solver pairs of ``test_fused_solver.py::test_same_equations_as_newton_per_substep``, built by
-that file's own ``_pair``); ``table`` (the table-driven solver's module, the same for every
+that file's own ``_pair``); ``fused_levels_ant``, ``fused_levels_humanoid`` (the generated level
+kernels of ``tests/test_fused_levels.py``, the Ant's also with explicit contact and without shared
+code); ``table`` (the table-driven solver's module, the same for every
 robot); ``docs_pendulum`` (the custom env of ``docs/tutorials``, which the
 Sphinx doctest build compiles).
 """
@@ -30,7 +32,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROBOTS = ("ant", "humanoid", "hopper", "cheetah")
-JOBS = ("cartpole", *ROBOTS, "newton", "fused_solver", "table", "docs_pendulum")
+JOBS = ("cartpole", *ROBOTS, "newton", "fused_solver", "fused_levels_ant", "fused_levels_humanoid", "table",
+        "docs_pendulum")
 
 
 def _step(env):
@@ -72,6 +75,11 @@ def run(job: str) -> None:
             t._run(newton_sim, actions, q, qd, params)
             if fused_sim.source != env.sim.source:  # else the env's own kernel: the robot's job compiles it
                 t._run(fused_sim, actions, q, qd, params)
+    elif job == "fused_levels_ant":  # the generated level kernels, as tests/test_fused_levels.py builds them
+        for kw in ({}, {"implicit_contact": False}, {"solver_options": {"shared_code": False}}):
+            _step(make_test_env("ant", num_envs=1, solver="fused_levels", **kw))
+    elif job == "fused_levels_humanoid":
+        _step(make_test_env("humanoid", num_envs=1, solver="fused_levels"))
     elif job == "table":  # the table-driven solver's one module (every robot shares it)
         _step(make_test_env("ant", num_envs=1, solver="table"))
     elif job == "docs_pendulum":

@@ -8,6 +8,8 @@ Humanoid when written).
 
 from __future__ import annotations
 
+import functools
+
 import pytest
 import torch
 from fd_helpers import assert_same_gradients, assert_same_states, make_test_env, solver_pair
@@ -16,14 +18,16 @@ from torchrl_shac.envs.fused import FusedArticulatedSim
 from torchrl_shac.envs.fused_levels import FusedLevelSim, SegmentPlan
 
 
-@pytest.mark.parametrize("name, implicit", [("ant", True), ("ant", False), ("humanoid", True)])
-def test_same_states_as_fused(name, implicit):
+@pytest.mark.parametrize("name, implicit, shared_code", [("ant", True, True), ("ant", False, True),
+                                                         ("ant", True, False), ("humanoid", True, True)])
+def test_same_states_as_fused(name, implicit, shared_code):
     env = make_test_env(name, num_envs=4)
     td = env.reset()  # stochastic init: feet on or near the ground, random joint angles and rates
     q, qd = td["state", "joint_q"], td["state", "joint_qd"]
     params = {k: td["params", k] for k in env.param_keys}
     actions = torch.rand(6, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
-    sims = solver_pair(env, (FusedArticulatedSim, FusedLevelSim), env.sim.substeps, implicit)
+    levels = functools.partial(FusedLevelSim, shared_code=shared_code)
+    sims = solver_pair(env, (FusedArticulatedSim, levels), env.sim.substeps, implicit)
     assert_same_states(sims, actions, q, qd, params)
 
 
@@ -34,16 +38,19 @@ def test_same_gradients_as_fused(name, steps, rtol):
     assert_same_gradients(name, ("fused", "fused_levels"), steps, settle=4, rtol=rtol)
 
 
-@pytest.mark.parametrize("name, segments, levels, leaf", [
-    ("ant", [[1, 2], [3, 4], [5, 6], [7, 8]], [[0, 1, 2, 3]], [True] * 4),  # a leg (hip, ankle) per thread
-    # the abdomen (waist, pelvis) above the two legs (thigh, shin, foot), and the two arms (upper, lower)
+@pytest.mark.parametrize("name, segments, levels, leaf, groups", [
+    # a leg (hip, ankle) per thread, the four legs one code path
+    ("ant", [[1, 2], [3, 4], [5, 6], [7, 8]], [[0, 1, 2, 3]], [True] * 4, [[(0, 4)]]),
+    # the abdomen (waist, pelvis) above the two legs (thigh, shin, foot), and the two arms (upper, lower):
+    # level 1 has two code paths (the abdomen, which is no leaf, and the arms), level 2 one (the legs)
     ("humanoid", [[1, 2], [3, 4, 5], [6, 7, 8], [9, 10], [11, 12]], [[0, 3, 4], [1, 2]],
-     [False, True, True, True, True]),
+     [False, True, True, True, True], [[(0, 1), (1, 2)], [(0, 2)]]),
 ])  # fmt: skip
-def test_segment_plan(name, segments, levels, leaf):
+def test_segment_plan(name, segments, levels, leaf, groups):
     env = make_test_env(name, num_envs=1, solver="fused_levels")
     plan = env.sim.plan
     assert plan.segments == segments and plan.levels == levels and plan.leaf == leaf
+    assert env.sim.groups == groups
     nl = len(levels)
     assert env.sim.launches_per_step == nl + env.sim.substeps * (1 + nl)
 
@@ -75,6 +82,13 @@ def test_a_world_attached_root_is_refused():
     env = make_test_env("hopper", num_envs=1, solver="table")
     with pytest.raises(NotImplementedError, match="solver='fused_levels' needs a FREE root"):
         solver_pair(env, (FusedLevelSim,), env.sim.substeps)
+
+
+def test_without_shared_code_each_segment_has_its_own_code_path():
+    env = make_test_env("ant", num_envs=1, solver="fused_levels", solver_options={"shared_code": False})
+    assert env.sim.groups == [[(0, 1), (1, 1), (2, 1), (3, 1)]]
+    with pytest.raises(TypeError, match="shared_code must be True or False"):
+        make_test_env("ant", num_envs=1, solver="fused_levels", solver_options={"shared_code": 1})
 
 
 def test_block_dim_is_checked():

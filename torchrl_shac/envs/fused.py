@@ -253,7 +253,14 @@ def read_state(x_in: wp.array(dtype=wp.float32), x_buf: wp.array2d(dtype=wp.floa
 # code generation
 
 
+class Code(str):
+    """A constant of the generated code given as an expression (e.g. a table read) instead of a
+    value: the literal formatters below emit it as it is."""
+
+
 def _f(x: float) -> str:
+    if isinstance(x, Code):
+        return x
     return repr(float(np.float32(x)))
 
 
@@ -273,21 +280,29 @@ def _snap(a) -> np.ndarray:
 
 
 def _vec3(v) -> str:
+    if isinstance(v, Code):
+        return v
     v = _snap(np.asarray(v)[:3])
     return f"wp.vec3({_f(v[0])}, {_f(v[1])}, {_f(v[2])})"
 
 
 def _quat(q) -> str:
+    if isinstance(q, Code):
+        return q
     q = _snap(np.asarray(q)[:4])
     return f"wp.quat({_f(q[0])}, {_f(q[1])}, {_f(q[2])}, {_f(q[3])})"
 
 
 def _transform(t) -> str:
+    if isinstance(t, Code):
+        return t
     t = np.asarray(t, dtype=np.float64)
     return f"wp.transform({_vec3(t[:3])}, {_quat(t[3:7])})"
 
 
 def _mat33(m) -> str:
+    if isinstance(m, Code):
+        return m
     m = _snap(np.asarray(m).reshape(3, 3))
     return "wp.mat33(" + ", ".join(_f(x) for x in m.reshape(-1)) + ")"
 
@@ -370,6 +385,11 @@ class _Model:
         self.gear = [float(g) for g in gear]
         self.act_offset = int(act_offset)
         self.contacts = contact_points_from_shapes(b)
+
+    def contacts_of(self, b: int) -> list[int]:
+        """The contact points on body ``b``."""
+        ct = self.contacts
+        return [i for i in range(ct.count) if int(ct.body[i]) == b]
 
 
 def _emit_free_root_kinematics(m: _Model, emit, I8: str) -> None:
@@ -467,7 +487,7 @@ def _emit_body_dynamics(m: _Model, emit, I8: str, b: int, *, dynamics: bool) -> 
         emit(f"{I8}p_{b} = crf(v_{b}, I_{b} @ v_{b}) - wp.spatial_vector(fg_{b}, wp.cross(cm_{b}, fg_{b}))")
     # contacts of this body
     ct = m.contacts
-    pts = [i for i in range(ct.count) if int(ct.body[i]) == b]
+    pts = m.contacts_of(b)
     for i in pts:
         emit(f"{I8}fc_{i}, cc_{i}, rc_{i} = ground_contact(X_{b}, {_vec3(ct.point[i])}, {_f(ct.radius[i])}, o, "
              f"v_{b}, ab_{b}, ke, kd, kf, mu, dt_imp)")  # fmt: skip

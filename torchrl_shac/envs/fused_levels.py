@@ -47,12 +47,15 @@ The generated source is cached under ``$TORCHRL_SHAC_CACHE/kernels`` like the fu
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import newton
+import numpy as np
 import warp as wp
 
 from torchrl_shac.envs.articulation import ArticulationSolver
 from torchrl_shac.envs.fused import (
+    Code,
     _emit_body_accel,
     _emit_body_articulate,
     _emit_body_dynamics,
@@ -64,6 +67,7 @@ from torchrl_shac.envs.fused import (
     _emit_joint_forces,
     _f,
     _Model,
+    _snap,
     _vec3,
     check_block_dim,
     generated_contact_wrenches,
@@ -73,7 +77,7 @@ from torchrl_shac.envs.fused import (
 from torchrl_shac.envs.levels import row_sets
 from torchrl_shac.envs.table import typed_arrays
 
-__all__ = ["FusedLevelSim", "SegmentPlan", "generate_level_kernels_source"]
+__all__ = ["FusedLevelSim", "LevelKernels", "SegmentPlan", "generate_level_kernels_source"]
 
 I4 = "    "
 
@@ -116,8 +120,8 @@ class SegmentPlan:
 
 
 class _Slots:
-    """Row slots of the generated kernels, handed out by name: ``RX`` transforms, ``RV`` spatial
-    vectors, ``RM`` spatial matrices, ``RF`` floats."""
+    """Row slots of the generated kernels, handed out by key: ``RX`` transforms, ``RV`` spatial
+    vectors, ``RM`` spatial matrices, ``RF`` floats (``[set, slot, segment of its level, world]``)."""
 
     def __init__(self) -> None:
         self.index: dict[str, dict[object, int]] = {"RX": {}, "RV": {}, "RM": {}, "RF": {}}
@@ -130,83 +134,285 @@ class _Slots:
         return {k: max(len(v), 1) for k, v in self.index.items()}
 
 
+class _Table:
+    """The constants of one level's kernels that differ between the segments of a shape group:
+    ``CF[i, column]`` (floats) and ``CI[i, column]`` (ints), ``i`` the segment's thread index."""
+
+    def __init__(self, count: int) -> None:
+        self.count = count
+        self.floats: list[dict[int, float]] = []
+        self.ints: list[dict[int, int]] = []
+
+    def float_columns(self, rows: dict[int, np.ndarray]) -> int:
+        """New columns holding ``rows[i]`` (equal lengths) for each thread ``i``; returns the first."""
+        first = len(self.floats)
+        width = len(next(iter(rows.values())))
+        for c in range(width):
+            self.floats.append({i: float(v[c]) for i, v in rows.items()})
+        return first
+
+    def int_column(self, rows: dict[int, int]) -> int:
+        self.ints.append(dict(rows))
+        return len(self.ints) - 1
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        cf = np.zeros((self.count, max(len(self.floats), 1)), dtype=np.float32)
+        ci = np.zeros((self.count, max(len(self.ints), 1)), dtype=np.int32)
+        for c, col in enumerate(self.floats):
+            for i, v in col.items():
+                cf[i, c] = v
+        for c, col in enumerate(self.ints):
+            for i, v in col.items():
+                ci[i, c] = v
+        return cf, ci
+
+
+#: canonical indices of a shape group's chain: its parent, its first body, its first coordinate,
+#: dof and contact point (names of the generated code; far from the root's 0..6)
+_P, _B0, _Q0 = 100, 101, 1000
+
+
+class _Contacts:
+    def __init__(self) -> None:
+        self.point: dict[int, object] = {}
+        self.radius: dict[int, object] = {}
+
+
+class _Canon:
+    """The segments of one shape group (same joints, contact points and actuation per position) as
+    one canonical chain: the attributes the fused solver's emitters read, with the constants that
+    differ between the segments as reads of the level's table (:class:`~torchrl_shac.envs.fused.Code`)
+    and the others as values (literals in the code)."""
+
+    def __init__(self, m: _Model, segs: dict[int, list[int]], table: _Table) -> None:
+        self.segs, self.table = segs, table
+        ref = next(iter(segs.values()))
+        self.bodies = [_B0 + j for j in range(len(ref))]
+        self.implicit = m.implicit
+        self.floating = False
+        self.parent = {_B0 + j: (_P if j == 0 else _B0 + j - 1) for j in range(len(ref))}
+        self.kind, self.q_start, self.qd_start = {}, {}, {}
+        attrs = ("axis", "X_p", "X_c_inv", "com", "mass", "inertia", "armature", "damping", "stiffness", "rest_q",
+                 "lower", "upper", "limit_ke", "limit_kd")  # fmt: skip
+        for a in attrs:
+            setattr(self, a, {})
+        self.contacts = _Contacts()
+        self._contacts_of: dict[int, list[int]] = {}
+        self.gear: dict[int, object] = {}
+        self.act_dof: dict[int, str] = {}
+        q0 = {i: m.q_start[seg[0]] for i, seg in segs.items()}
+        d0 = {i: m.qd_start[seg[0]] for i, seg in segs.items()}
+        self.q_index = self._int(q0)
+        self.d_index = self._int(d0)
+        self.a_index = self._int({i: d - m.act_offset for i, d in d0.items()})
+        ci = _Q0
+        for j, cb in enumerate(self.bodies):
+            real = {i: seg[j] for i, seg in segs.items()}
+            b = real[next(iter(real))]
+            kind, lin, ang = m.kind[b]
+            k = lin + ang
+            self.kind[cb] = m.kind[b]
+            cq = _Q0 + m.q_start[b] - m.q_start[ref[0]]
+            cd = _Q0 + m.qd_start[b] - m.qd_start[ref[0]]
+            self.q_start[cb], self.qd_start[cb] = cq, cd
+            for x in range(k):
+                self.axis[cd + x] = self._const({i: m.axis[m.qd_start[r] + x] for i, r in real.items()}, "vec3")
+                for a in ("armature", "damping", "stiffness", "lower", "upper", "limit_ke", "limit_kd"):
+                    vals = {i: getattr(m, a)[m.qd_start[r] + x] for i, r in real.items()}
+                    getattr(self, a)[cd + x] = self._const(vals)
+                self.rest_q[cq + x] = self._const({i: m.rest_q[m.q_start[r] + x] for i, r in real.items()})
+                if m.qd_start[b] + x >= m.act_offset:
+                    self.act_dof[cd + x] = f"tau_act_{cd + x}"
+                    self.gear[cd + x] = self._const({i: m.gear[m.qd_start[r] + x - m.act_offset]
+                                                     for i, r in real.items()})  # fmt: skip
+            self.X_p[cb] = self._const({i: m.X_p[r] for i, r in real.items()}, "transform")
+            self.X_c_inv[cb] = self._const({i: m.X_c_inv[r] for i, r in real.items()}, "transform")
+            self.com[cb] = self._const({i: m.com[r] for i, r in real.items()}, "vec3")
+            self.mass[cb] = self._const({i: m.mass[r] for i, r in real.items()})
+            self.inertia[cb] = self._const({i: m.inertia[r] for i, r in real.items()}, "mat33")
+            pts = {i: m.contacts_of(r) for i, r in real.items()}
+            self._contacts_of[cb] = []
+            for n in range(len(pts[next(iter(pts))])):
+                ct = m.contacts
+                self.contacts.point[ci] = self._const({i: ct.point[p[n]] for i, p in pts.items()}, "vec3")
+                self.contacts.radius[ci] = self._const({i: ct.radius[p[n]] for i, p in pts.items()})
+                self._contacts_of[cb].append(ci)
+                ci += 1
+
+    def contacts_of(self, b: int) -> list[int]:
+        return self._contacts_of[b]
+
+    def _int(self, rows: dict[int, int]) -> str:
+        vals = set(rows.values())
+        if len(vals) == 1:
+            return str(vals.pop())
+        return f"CI[i, {self.table.int_column(rows)}]"
+
+    def _const(self, rows: dict[int, object], kind: str = "float"):
+        """One constant per segment: the value if they are all equal, else a table read."""
+        vals = {i: np.asarray(v, dtype=np.float64) for i, v in rows.items()}
+        first = next(iter(vals.values()))
+        if all(np.array_equal(v, first) for v in vals.values()):
+            return first if kind != "float" else float(first)
+        if kind == "vec3":
+            c = self.table.float_columns({i: _snap(v[:3]) for i, v in vals.items()})
+            return Code(f"wp.vec3({', '.join(f'CF[i, {c + x}]' for x in range(3))})")
+        if kind == "transform":
+            c = self.table.float_columns({i: np.concatenate([_snap(v[:3]), _snap(v[3:7])]) for i, v in vals.items()})
+            return Code(f"wp.transform(wp.vec3({', '.join(f'CF[i, {c + x}]' for x in range(3))}), "
+                        f"wp.quat({', '.join(f'CF[i, {c + x}]' for x in range(3, 7))}))")  # fmt: skip
+        if kind == "mat33":
+            c = self.table.float_columns({i: _snap(v.reshape(3, 3)).reshape(-1) for i, v in vals.items()})
+            return Code(f"wp.mat33({', '.join(f'CF[i, {c + x}]' for x in range(9))})")
+        c = self.table.float_columns({i: v.reshape(1) for i, v in vals.items()})
+        return Code(f"CF[i, {c}]")
+
+
 class _Gen:
     """The generator of one robot's level kernels (:func:`generate_level_kernels_source`)."""
 
-    def __init__(self, m: _Model) -> None:
+    def __init__(self, m: _Model, *, shared_code: bool) -> None:
         self.m = m
         self.plan = SegmentPlan(m.parent)
         self.slots = _Slots()
         self.lines: list[str] = []
         self.emit = self.lines.append
         self.act_dof = {m.act_offset + k: f"tau_act_{k}" for k in range(len(m.gear))}
+        plan = self.plan
+        self.where: dict[int, tuple[int, int, int]] = {}  # body -> (level, position in segment, thread index)
+        for k, segs in enumerate(plan.levels, start=1):
+            for idx, g in enumerate(segs):
+                for j, b in enumerate(plan.segments[g]):
+                    self.where[b] = (k, j, idx)
+        self.where[0] = (0, 0, 0)
+        # per level: its shape groups as (first thread, thread count, canonical chain), and its table
+        self.tables = [_Table(len(segs)) for segs in plan.levels]
+        self.groups: list[list[tuple[int, int, _Canon, int]]] = []
+        for k, segs in enumerate(plan.levels):
+            runs: list[list[int]] = []
+            for idx, g in enumerate(segs):
+                if shared_code and runs and self._shape(segs[runs[-1][0]]) == self._shape(g):
+                    runs[-1].append(idx)
+                else:
+                    runs.append([idx])
+            groups = []
+            for run in runs:
+                canon = _Canon(m, {idx: plan.segments[segs[idx]] for idx in run}, self.tables[k])
+                groups.append((run[0], len(run), canon, segs[run[0]]))
+            self.groups.append(groups)
+
+    def _shape(self, g: int) -> tuple:
+        """What the segments of a shape group share: leafness, parent, and per position the joint,
+        the coordinate offset, the contact points and the actuated dofs."""
+        m, plan = self.m, self.plan
+        seg = plan.segments[g]
+        P = m.parent[seg[0]]
+        per = tuple((m.kind[b], m.q_start[b] - m.q_start[seg[0]], m.qd_start[b] - m.qd_start[seg[0]],
+                     len(m.contacts_of(b)), tuple(m.qd_start[b] + x >= m.act_offset for x in range(self.k(b))))
+                    for b in seg)  # fmt: skip
+        return plan.leaf[g], (P if P != 0 else 0), per
 
     # rows -----------------------------------------------------------------------------------
-    def row(self, array: str, key: object, st: str) -> str:
-        return f"{array}[{st}, {self.slots(array, key)}, w]"
+    def row(self, array: str, item: str, b: int, st: str, *, j: int | None = None, x: int | None = None,
+            idx: str | None = None) -> str:
+        """Row entry ``item`` of real body ``b`` (or, with ``j``, of position ``j`` of the current
+        group's segments, thread ``idx``) in set ``st``."""
+        if j is None:
+            level, j, thread = self.where[b]
+            idx = str(thread)
+        else:
+            level = b
+        return f"{array}[{st}, {self.slots(array, (level, j, item, x))}, {idx}, w]"
 
-    def k(self, b: int) -> int:
-        _, lin, ang = self.m.kind[b]
+    def k(self, b: int, m=None) -> int:
+        _, lin, ang = (m or self.m).kind[b]
         return lin + ang
 
-    def load_joint_rows(self, I: str, b: int, st: str, *, pre: str, S: bool, U: bool) -> list[str]:
-        """Load body ``b``'s motion subspace and velocity-product term (``S``), and its ``U``, ``u``,
-        ``D^-1`` (``U``) from set ``st`` as ``{pre}S_b_i``, ``{pre}c_b``, ...; returns the S names."""
-        e, k = self.emit, self.k(b)
+    def load_joint_rows(self, I: str, m, b: int, st: str, loc: dict, *, pre: str, S: bool, U: bool) -> list[str]:
+        """Load body ``b``'s (of model ``m``, its rows at ``loc``) motion subspace and velocity-product
+        term (``S``), and its ``U``, ``u``, ``D^-1`` (``U``) from set ``st`` as ``{pre}S_b_i``,
+        ``{pre}c_b``, ...; returns the S names."""
+        e, k = self.emit, self.k(b, m)
         names = [f"{pre}S_{b}_{i}" for i in range(k)]
         if S:
             for i in range(k):
-                e(f"{I}{names[i]} = {self.row('RV', ('S', b, i), st)}")
-            e(f"{I}{pre}c_{b} = {self.row('RV', ('c', b), st)}")
+                e(f"{I}{names[i]} = {self.row('RV', 'S', **loc, st=st, x=i)}")
+            e(f"{I}{pre}c_{b} = {self.row('RV', 'c', **loc, st=st)}")
         if U:
             for i in range(k):
-                e(f"{I}{pre}U_{b}_{i} = {self.row('RV', ('U', b, i), st)}")
-                e(f"{I}{pre}u_{b}_{i} = {self.row('RF', ('u', b, i), st)}")
+                e(f"{I}{pre}U_{b}_{i} = {self.row('RV', 'U', **loc, st=st, x=i)}")
+                e(f"{I}{pre}u_{b}_{i} = {self.row('RF', 'u', **loc, st=st, x=i)}")
             if k == 1:
-                e(f"{I}{pre}Dinv_{b} = {self.row('RF', ('Dinv', b, 0), st)}")
+                e(f"{I}{pre}Dinv_{b} = {self.row('RF', 'Dinv', **loc, st=st, x=0)}")
             else:
-                entries = ", ".join(self.row("RF", ("Dinv", b, j), st) for j in range(k * k))
+                entries = ", ".join(self.row("RF", "Dinv", **loc, st=st, x=x) for x in range(k * k))
                 e(f"{I}{pre}Dinv_{b} = wp.mat{k}{k}({entries})")
         return names
 
-    def store_joint_rows(self, I: str, b: int, st: str, S: Sequence[str], *, kin: bool, art: bool) -> None:
+    def store_joint_rows(self, I: str, m, b: int, st: str, loc: dict, S: Sequence[str], *, kin: bool,
+                         art: bool) -> None:
         """Store body ``b``'s ``S``, ``c`` (``kin``) and ``U``, ``u``, ``D^-1`` (``art``) into set ``st``."""
-        e, k = self.emit, self.k(b)
+        e, k = self.emit, self.k(b, m)
         if kin:
             for i in range(k):
-                e(f"{I}{self.row('RV', ('S', b, i), st)} = {S[i]}")
-            e(f"{I}{self.row('RV', ('c', b), st)} = c_{b}")
+                e(f"{I}{self.row('RV', 'S', **loc, st=st, x=i)} = {S[i]}")
+            e(f"{I}{self.row('RV', 'c', **loc, st=st)} = c_{b}")
         if art:
             for i in range(k):
-                e(f"{I}{self.row('RV', ('U', b, i), st)} = U_{b}_{i}")
-                e(f"{I}{self.row('RF', ('u', b, i), st)} = u_{b}_{i}")
+                e(f"{I}{self.row('RV', 'U', **loc, st=st, x=i)} = U_{b}_{i}")
+                e(f"{I}{self.row('RF', 'u', **loc, st=st, x=i)} = u_{b}_{i}")
             if k == 1:
-                e(f"{I}{self.row('RF', ('Dinv', b, 0), st)} = Dinv_{b}")
+                e(f"{I}{self.row('RF', 'Dinv', **loc, st=st, x=0)} = Dinv_{b}")
             else:
                 for r in range(k):
                     for c in range(k):
-                        e(f"{I}{self.row('RF', ('Dinv', b, r * k + c), st)} = Dinv_{b}[{r}, {c}]")
+                        e(f"{I}{self.row('RF', 'Dinv', **loc, st=st, x=r * k + c)} = Dinv_{b}[{r}, {c}]")
 
-    def read_dofs(self, I: str, bodies: Sequence[int], src: str, *, qv: str = "q", qdv: str = "qd") -> None:
-        """``{qv}_c``, ``{qdv}_d`` of ``bodies`` from ``src``: ``"input"`` (the control step's input),
+    def read_root(self, I: str, src: str) -> None:
+        """The root's ``q_*``, ``qd_*`` from ``src``: ``"input"`` (the control step's input),
         ``"start"`` (the state substep ``s`` starts from) or ``"next"`` (what substep ``s`` wrote)."""
-        m, e = self.m, self.emit
+        self.read_real(I, [0], src)
+
+    def read_real(self, I: str, bodies: Sequence[int], src: str) -> None:
+        m = self.m
         for b in bodies:
             kind, lin, ang = m.kind[b]
             nq = 7 if kind == "free" else lin + ang
             nd = 6 if kind == "free" else lin + ang
-            for x, n, start, width, buf, inp in ((qv, nq, m.q_start[b], "NQ", "q_buf", "q_in"),
-                                                 (qdv, nd, m.qd_start[b], "ND", "qd_buf", "qd_in")):  # fmt: skip
-                for i in range(n):
-                    idx = f"w * {width} + {start + i}"
-                    if src == "input":
-                        e(f"{I}{x}_{start + i} = {inp}[{idx}]")
-                    elif src == "start":
-                        e(f"{I}{x}_{start + i} = read_state({inp}, {buf}, s, si, {idx})")
-                    else:
-                        e(f"{I}{x}_{start + i} = {buf}[so, {idx}]")
+            for i in range(nq):
+                self.emit(f"{I}q_{m.q_start[b] + i} = {self._state('q', src, str(m.q_start[b] + i))}")
+            for i in range(nd):
+                self.emit(f"{I}qd_{m.qd_start[b] + i} = {self._state('qd', src, str(m.qd_start[b] + i))}")
 
-    def act(self, I: str, bodies: Sequence[int]) -> None:
+    def read_canon(self, I: str, c: _Canon, src: str, *, qv: str, qdv: str) -> None:
+        """A group's coordinates and rates (canonical names ``{qv}_*``, ``{qdv}_*``) from ``src``."""
+        for cb in c.bodies:
+            for x in range(self.k(cb, c)):
+                cq, cd = c.q_start[cb] + x, c.qd_start[cb] + x
+                self.emit(f"{I}{qv}_{cq} = {self._state('q', src, f'{c.q_index} + {cq - _Q0}')}")
+                self.emit(f"{I}{qdv}_{cd} = {self._state('qd', src, f'{c.d_index} + {cd - _Q0}')}")
+
+    @staticmethod
+    def _state(x: str, src: str, index: str) -> str:
+        width = "NQ" if x == "q" else "ND"
+        idx = f"w * {width} + {index}"
+        if src == "input":
+            return f"{x}_in[{idx}]"
+        if src == "start":
+            return f"read_state({x}_in, {x}_buf, s, si, {idx})"
+        return f"{x}_buf[so, {idx}]"
+
+    def write_canon(self, I: str, c: _Canon, dest: str) -> None:
+        """A group's new coordinates and rates (``qn_*``, ``qdn_*``) into the substep buffer or the output."""
+        for cb in c.bodies:
+            for x in range(self.k(cb, c)):
+                cq, cd = c.q_start[cb] + x, c.qd_start[cb] + x
+                for v, name, cidx, width in (("q", f"qn_{cq}", f"{c.q_index} + {cq - _Q0}", "NQ"),
+                                             ("qd", f"qdn_{cd}", f"{c.d_index} + {cd - _Q0}", "ND")):  # fmt: skip
+                    target = f"{v}_buf[so, w * {width} + {cidx}]" if dest == "buf" else f"{v}_out[w * {width} + {cidx}]"
+                    self.emit(f"{I}{target} = {name}")
+
+    def act_real(self, I: str, bodies: Sequence[int]) -> None:
         m = self.m
         for b in bodies:
             ds = m.qd_start[b]
@@ -216,7 +422,11 @@ class _Gen:
                     kk = ds + i - m.act_offset
                     self.emit(f"{I}{name} = action[w * NA + {kk}] * ({_f(m.gear[kk])} * strength)")
 
-    def header(self, name: str, *, first: bool) -> None:
+    def act_canon(self, I: str, c: _Canon) -> None:
+        for cd, name in c.act_dof.items():
+            self.emit(f"{I}{name} = action[w * NA + {c.a_index} + {cd - _Q0}] * ({_f(c.gear[cd])} * strength)")
+
+    def header(self, name: str, *, first: bool, table: bool) -> None:
         e = self.emit
         e("")
         e("")
@@ -230,8 +440,10 @@ class _Gen:
                  "contact_ke: wp.array(dtype=wp.float32)", "contact_kd: wp.array(dtype=wp.float32)",
                  "contact_kf: wp.array(dtype=wp.float32)", "contact_mu: wp.array(dtype=wp.float32)",
                  "num_substeps: int", "num_slots: int", "dt: float", "s: int", "t: int", "tn: int",
-                 "RX: wp.array3d(dtype=wp.transform)", "RV: wp.array3d(dtype=wp.spatial_vector)",
-                 "RM: wp.array3d(dtype=wp.spatial_matrix)", "RF: wp.array3d(dtype=wp.float32)"]  # fmt: skip
+                 "RX: wp.array4d(dtype=wp.transform)", "RV: wp.array4d(dtype=wp.spatial_vector)",
+                 "RM: wp.array4d(dtype=wp.spatial_matrix)", "RF: wp.array4d(dtype=wp.float32)"]  # fmt: skip
+        if table:
+            args += ["CF: wp.array2d(dtype=wp.float32)", "CI: wp.array2d(dtype=wp.int32)"]
         for a in args:
             e(f"    {a},")
         e("):")
@@ -246,64 +458,72 @@ class _Gen:
         e(f"{I}si = (s + num_slots - 1) % num_slots")
         e(f"{I}so = s % num_slots")
 
-    # a segment's kinematics and (leaf) up pass --------------------------------------------------
-    def frames(self, I: str, g: int, st: str) -> None:
-        """Segment ``g``'s kinematics, inertias and contacts in set ``st`` from ``qn_*``, ``qdn_*``
-        (its dofs) and ``q_*``, ``qd_*`` (the root's); then a leaf segment's up pass, else its rows
-        for the root launch's up pass and its children."""
+    def branch(self, lo: int, count: int) -> str:
+        return f"if i == {lo}:" if count == 1 else f"if i >= {lo} and i < {lo + count}:"
+
+    # a group's kinematics and (leaf) up pass ---------------------------------------------------
+    def frames(self, I: str, level: int, c: _Canon, g: int, st: str) -> None:
+        """A group's kinematics, inertias and contacts in set ``st`` from ``qn_*``, ``qdn_*`` (its dofs)
+        and ``q_*``, ``qd_*`` (the root's); then a leaf group's up pass, else its rows for the root
+        launch's up pass and its children."""
         m, e, plan = self.m, self.emit, self.plan
         seg = plan.segments[g]
         P = m.parent[seg[0]]
         _emit_free_root_kinematics(m, e, I)
-        if P != 0:
-            e(f"{I}X_{P} = {self.row('RX', ('X', P), st)}")
-            e(f"{I}v_{P} = {self.row('RV', ('v', P), st)}")
-            e(f"{I}ab_{P} = {self.row('RV', ('ab', P), st)}")
-        S = {b: _emit_body_kinematics(m, e, I, b, qv="qn", qdv="qdn") for b in seg}
-        for b in seg:
-            _emit_body_dynamics(m, e, I, b, dynamics=True)
-        if plan.leaf[g]:
-            for j in range(len(seg) - 1, -1, -1):
-                b = seg[j]
-                _emit_joint_forces(m, e, I, b, self.act_dof, qv="qn", qdv="qdn")
-                _emit_body_articulate(m, e, I, b, [seg[j + 1]] if j + 1 < len(seg) else [], S[b])
-                self.store_joint_rows(I, b, st, S[b], kin=True, art=True)
-            e(f"{I}{self.row('RM', ('Ia', seg[0]), st)} = Ia_{seg[0]}")
-            e(f"{I}{self.row('RV', ('pa', seg[0]), st)} = pa_{seg[0]}")
+        if P == 0:
+            e(f"{I}X_{_P} = X_0")
+            e(f"{I}v_{_P} = v_0")
+            e(f"{I}ab_{_P} = ab_0")
         else:
-            for b in seg:
-                self.store_joint_rows(I, b, st, S[b], kin=True, art=False)
-                e(f"{I}{self.row('RM', ('I', b), st)} = I_{b}")
-                e(f"{I}{self.row('RV', ('p', b), st)} = p_{b}")
-            last = seg[-1]
-            e(f"{I}{self.row('RX', ('X', last), st)} = X_{last}")
-            e(f"{I}{self.row('RV', ('v', last), st)} = v_{last}")
-            e(f"{I}{self.row('RV', ('ab', last), st)} = ab_{last}")
+            e(f"{I}X_{_P} = {self.row('RX', 'X', P, st)}")
+            e(f"{I}v_{_P} = {self.row('RV', 'v', P, st)}")
+            e(f"{I}ab_{_P} = {self.row('RV', 'ab', P, st)}")
+        S = {cb: _emit_body_kinematics(c, e, I, cb, qv="qn", qdv="qdn") for cb in c.bodies}
+        for cb in c.bodies:
+            _emit_body_dynamics(c, e, I, cb, dynamics=True)
+        here = {j: {"b": level, "j": j, "idx": "i"} for j in range(len(c.bodies))}
+        if plan.leaf[g]:
+            for j in range(len(c.bodies) - 1, -1, -1):
+                cb = c.bodies[j]
+                _emit_joint_forces(c, e, I, cb, c.act_dof, qv="qn", qdv="qdn")
+                _emit_body_articulate(c, e, I, cb, [cb + 1] if j + 1 < len(c.bodies) else [], S[cb])
+                self.store_joint_rows(I, c, cb, st, here[j], S[cb], kin=True, art=True)
+            e(f"{I}{self.row('RM', 'Ia', **here[0], st=st)} = Ia_{_B0}")
+            e(f"{I}{self.row('RV', 'pa', **here[0], st=st)} = pa_{_B0}")
+        else:
+            for j, cb in enumerate(c.bodies):
+                self.store_joint_rows(I, c, cb, st, here[j], S[cb], kin=True, art=False)
+                e(f"{I}{self.row('RM', 'I', **here[j], st=st)} = I_{cb}")
+                e(f"{I}{self.row('RV', 'p', **here[j], st=st)} = p_{cb}")
+            last = c.bodies[-1]
+            j = len(c.bodies) - 1
+            e(f"{I}{self.row('RX', 'X', **here[j], st=st)} = X_{last}")
+            e(f"{I}{self.row('RV', 'v', **here[j], st=st)} = v_{last}")
+            e(f"{I}{self.row('RV', 'ab', **here[j], st=st)} = ab_{last}")
 
     # the kernels ----------------------------------------------------------------------------
     def first_kernel(self, level: int) -> None:
         """Substep 0's kinematics (set 0) of the segments of ``level``, from the control step's input."""
-        self.header(f"first_level_{level}_kernel", first=True)
-        e, plan, I8 = self.emit, self.plan, I4 * 2
+        self.header(f"first_level_{level}_kernel", first=True, table=True)
+        e, I8 = self.emit, I4 * 2
         e(f"{I4}i, w = wp.tid()")
         self.params(I4)
-        for idx, g in enumerate(plan.levels[level - 1]):
-            seg = plan.segments[g]
-            e(f"{I4}if i == {idx}:")
-            self.act(I8, seg)
-            self.read_dofs(I8, [0], "input")
-            self.read_dofs(I8, seg, "input", qv="qn", qdv="qdn")
-            self.frames(I8, g, "t")
+        for lo, count, c, g in self.groups[level - 1]:
+            e(f"{I4}{self.branch(lo, count)}")
+            self.act_canon(I8, c)
+            self.read_root(I8, "input")
+            self.read_canon(I8, c, "input", qv="qn", qdv="qdn")
+            self.frames(I8, level, c, g, "t")
 
     def root_kernel(self) -> None:
         """Substep ``s`` of the root (set ``t``), the up passes of the segments not ending in a leaf first."""
         m, e, plan = self.m, self.emit, self.plan
-        self.header("root_kernel", first=False)
+        self.header("root_kernel", first=False, table=False)
         e(f"{I4}w = wp.tid()")
         self.params(I4)
         inner = [g for g in range(len(plan.segments)) if not plan.leaf[g]]
-        self.act(I4, [b for g in inner for b in plan.segments[g]])
-        self.read_dofs(I4, [0, *(b for g in inner for b in plan.segments[g])], "start")
+        self.act_real(I4, [b for g in inner for b in plan.segments[g]])
+        self.read_real(I4, [0, *(b for g in inner for b in plan.segments[g])], "start")
         _emit_free_root_kinematics(m, e, I4)
         _emit_body_dynamics(m, e, I4, 0, dynamics=True)
 
@@ -312,92 +532,103 @@ class _Gen:
             for c in plan.children[b]:
                 gc = plan.seg_of[c]
                 if plan.leaf[gc] and plan.segments[gc][0] == c:
-                    e(f"{I4}Ia_{c} = {self.row('RM', ('Ia', c), 't')}")
-                    e(f"{I4}pa_{c} = {self.row('RV', ('pa', c), 't')}")
+                    e(f"{I4}Ia_{c} = {self.row('RM', 'Ia', c, 't')}")
+                    e(f"{I4}pa_{c} = {self.row('RV', 'pa', c, 't')}")
             return plan.children[b]
 
         for g in reversed(inner):  # child segments come after their parents
             for b in reversed(plan.segments[g]):
-                S = self.load_joint_rows(I4, b, "t", pre="", S=True, U=False)
-                e(f"{I4}I_{b} = {self.row('RM', ('I', b), 't')}")
-                e(f"{I4}p_{b} = {self.row('RV', ('p', b), 't')}")
+                loc = {"b": b}
+                S = self.load_joint_rows(I4, m, b, "t", loc, pre="", S=True, U=False)
+                e(f"{I4}I_{b} = {self.row('RM', 'I', b, 't')}")
+                e(f"{I4}p_{b} = {self.row('RV', 'p', b, 't')}")
                 _emit_joint_forces(m, e, I4, b, self.act_dof)
                 _emit_body_articulate(m, e, I4, b, kids(b), S)
-                self.store_joint_rows(I4, b, "t", S, kin=False, art=True)
+                self.store_joint_rows(I4, m, b, "t", loc, S, kin=False, art=True)
         _emit_body_articulate(m, e, I4, 0, kids(0), ())
         arm0 = [_f(m.armature[i]) for i in range(6)]
         e(f"{I4}D_0 = IA_0 + wp.spatial_matrix("
           f"{', '.join(arm0[r] if r == c else '0.0' for r in range(6) for c in range(6))})")  # fmt: skip
         e(f"{I4}acc_0 = solve6(D_0, -pA_0)")
-        e(f"{I4}{self.row('RV', ('acc', 0), 't')} = acc_0")
+        e(f"{I4}{self.row('RV', 'acc', 0, 't')} = acc_0")
         outs_q, outs_qd = _emit_free_root_update(m, e, I4)
-        self.write_state(I4, 0, outs_q, outs_qd)
-
-    def write_state(self, I: str, b: int, outs_q: Sequence[str], outs_qd: Sequence[str]) -> None:
-        m, e = self.m, self.emit
-        qs, ds = m.q_start[b], m.qd_start[b]
-        e(f"{I}if s < num_substeps - 1:")
+        e(f"{I4}if s < num_substeps - 1:")
         for i, x in enumerate(outs_q):
-            e(f"{I}{I4}q_buf[so, w * NQ + {qs + i}] = {x}")
+            e(f"{I4}{I4}q_buf[so, w * NQ + {i}] = {x}")
         for i, x in enumerate(outs_qd):
-            e(f"{I}{I4}qd_buf[so, w * ND + {ds + i}] = {x}")
-        e(f"{I}else:")
+            e(f"{I4}{I4}qd_buf[so, w * ND + {i}] = {x}")
+        e(f"{I4}else:")
         for i, x in enumerate(outs_q):
-            e(f"{I}{I4}q_out[w * NQ + {qs + i}] = {x}")
+            e(f"{I4}{I4}q_out[w * NQ + {i}] = {x}")
         for i, x in enumerate(outs_qd):
-            e(f"{I}{I4}qd_out[w * ND + {ds + i}] = {x}")
+            e(f"{I4}{I4}qd_out[w * ND + {i}] = {x}")
 
     def down_kernel(self, level: int) -> None:
         """Substep ``s`` of the segments of ``level`` (set ``t``), then their rows of ``s + 1`` (set ``tn``)."""
         m, e, plan = self.m, self.emit, self.plan
-        self.header(f"down_level_{level}_kernel", first=False)
+        self.header(f"down_level_{level}_kernel", first=False, table=True)
         I8, I12 = I4 * 2, I4 * 3
         e(f"{I4}i, w = wp.tid()")
         self.params(I4)
-        for idx, g in enumerate(plan.levels[level - 1]):
+        for lo, count, c, g in self.groups[level - 1]:
             seg = plan.segments[g]
             P = m.parent[seg[0]]
-            e(f"{I4}if i == {idx}:")
-            self.act(I8, seg)
-            self.read_dofs(I8, seg, "start")
-            e(f"{I8}acc_{P} = {self.row('RV', ('acc', P), 't')}")
-            for b in seg:
-                S = self.load_joint_rows(I8, b, "t", pre="o", S=True, U=True)
-                _emit_body_accel(m, e, I8, b, S, pre="o")
+            e(f"{I4}{self.branch(lo, count)}")
+            self.act_canon(I8, c)
+            self.read_canon(I8, c, "start", qv="q", qdv="qd")
+            e(f"{I8}acc_{_P} = {self.row('RV', 'acc', P, 't')}")
+            for j, cb in enumerate(c.bodies):
+                S = self.load_joint_rows(I8, c, cb, "t", {"b": level, "j": j, "idx": "i"}, pre="o", S=True, U=True)
+                _emit_body_accel(c, e, I8, cb, S, pre="o")
             if not plan.leaf[g]:
-                e(f"{I8}{self.row('RV', ('acc', seg[-1]), 't')} = acc_{seg[-1]}")
-            outs_q: list[str] = []
-            outs_qd: list[str] = []
-            for b in seg:
-                bq, bqd = _emit_body_update(m, e, I8, b)
-                outs_q += bq
-                outs_qd += bqd
+                j = len(c.bodies) - 1
+                e(f"{I8}{self.row('RV', 'acc', level, 't', j=j, idx='i')} = acc_{c.bodies[-1]}")
+            for cb in c.bodies:
+                _emit_body_update(c, e, I8, cb)
             e(f"{I8}if s < num_substeps - 1:")
-            for b in seg:  # a body's coordinates and rates are contiguous
-                qs, ds = m.q_start[b], m.qd_start[b]
-                for i in range(self.k(b)):
-                    e(f"{I12}q_buf[so, w * NQ + {qs + i}] = qn_{qs + i}")
-                    e(f"{I12}qd_buf[so, w * ND + {ds + i}] = qdn_{ds + i}")
-            self.read_dofs(I12, [0], "next")
-            self.frames(I12, g, "tn")
+            self.write_canon(I12, c, "buf")
+            self.read_root(I12, "next")
+            self.frames(I12, level, c, g, "tn")
             e(f"{I8}else:")
-            for b in seg:
-                qs, ds = m.q_start[b], m.qd_start[b]
-                for i in range(self.k(b)):
-                    e(f"{I12}q_out[w * NQ + {qs + i}] = qn_{qs + i}")
-                    e(f"{I12}qd_out[w * ND + {ds + i}] = qdn_{ds + i}")
+            self.write_canon(I12, c, "out")
+
+
+@dataclass
+class LevelKernels:
+    """What :func:`generate_level_kernels_source` generates for one robot."""
+
+    source: str
+    """The Warp module's source."""
+    plan: SegmentPlan
+    """The robot's segments and levels."""
+    slot_counts: dict[str, int]
+    """Row slots per row array (``RX``, ``RV``, ``RM``, ``RF``)."""
+    tables: list[tuple[np.ndarray, np.ndarray]]
+    """Per level, its constant tables ``(CF, CI)`` (a row per segment of the level)."""
+    groups: list[list[tuple[int, int]]]
+    """Per level, its code paths as ``(first thread, thread count)``: one per shape group."""
 
 
 def generate_level_kernels_source(
-    builder: newton.ModelBuilder, *, gear: Sequence[float], act_offset: int = 6, implicit: bool = True
-) -> tuple[str, SegmentPlan, dict[str, int]]:
-    """Warp source of one robot's level kernels (see the module docstring), its segment plan and
-    the number of row slots per row array."""
+    builder: newton.ModelBuilder,
+    *,
+    gear: Sequence[float],
+    act_offset: int = 6,
+    implicit: bool = True,
+    shared_code: bool = True,
+) -> LevelKernels:
+    """Warp source of one robot's level kernels (see the module docstring), with its segment plan,
+    row slots, constant tables and code paths.
+
+    With ``shared_code``, the segments of a level that have the same shape (joints, contact
+    points, actuation and leafness per position, and the same parent) run one code path whose
+    differing constants are read from the level's tables; otherwise each segment has code of its
+    own with every constant a literal."""
     m = _Model(builder, gear, act_offset)
     m.implicit = bool(implicit)
     if not m.floating:
         raise NotImplementedError("solver='fused_levels' needs a FREE root (use solver='levels' or 'fused').")
-    gen = _Gen(m)
+    gen = _Gen(m, shared_code=shared_code)
     e = gen.emit
     e("import warp as wp")
     e("from torchrl_shac.envs.fused import (")
@@ -419,7 +650,8 @@ def generate_level_kernels_source(
     for k in range(1, len(gen.plan.levels) + 1):
         gen.down_kernel(k)
     _emit_contact_wrench_kernel(m, e)
-    return "\n".join(gen.lines) + "\n", gen.plan, gen.slots.counts()
+    return LevelKernels("\n".join(gen.lines) + "\n", gen.plan, gen.slots.counts(), [t.arrays() for t in gen.tables],
+                        [[(lo, count) for lo, count, _, _ in level] for level in gen.groups])
 
 
 class FusedLevelSim(ArticulationSolver):
@@ -433,22 +665,35 @@ class FusedLevelSim(ArticulationSolver):
 
     Keyword Args:
         block_dim: CUDA threads per block (``None``: 8, as the level solver; ignored on the CPU).
+        shared_code: ``True`` (the default): the segments of a level with the same shape (an Ant's
+            four legs, a Humanoid's two legs or two arms) run one code path, their differing
+            constants (joint axes and frames, ...) read from a small table, so that a launch's
+            threads share their instructions; ``False``: code of its own per segment, every constant
+            a literal (a kernel's code is then as large as its level's share of the fused kernel).
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
-    options: tuple[str, ...] = ("block_dim",)
+    options: tuple[str, ...] = ("block_dim", "shared_code")
     name = "fused_levels"
     DEFAULT_BLOCK_DIM = 8
 
-    def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, **kwargs) -> None:
+    def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, shared_code: bool = True,
+                 **kwargs) -> None:
         check_block_dim(block_dim)
+        if not isinstance(shared_code, bool):
+            raise TypeError(f"shared_code must be True or False, got {shared_code!r}.")
         super().__init__(template, **kwargs)
         self.block_dim = block_dim
-        self.source, self.plan, self.slot_counts = generate_level_kernels_source(
-            template, gear=kwargs["gear"], act_offset=self.act_offset, implicit=self.implicit_contact
-        )
-        bd = None if self.device.is_cpu else (block_dim or self.DEFAULT_BLOCK_DIM)
-        self._module = kernel_module(self.source, cpu=self.device.is_cpu, block_dim=bd)
+        self.shared_code = shared_code
+        gen = generate_level_kernels_source(template, gear=kwargs["gear"], act_offset=self.act_offset,
+                                            implicit=self.implicit_contact, shared_code=shared_code)
+        self.source, self.plan, self.slot_counts, self.groups = gen.source, gen.plan, gen.slot_counts, gen.groups
+        tables = gen.tables
+        dev = self.device
+        self._tables = [(wp.array(cf, dtype=wp.float32, device=dev), wp.array(ci, dtype=wp.int32, device=dev))
+                        for cf, ci in tables]  # fmt: skip
+        bd = None if dev.is_cpu else (block_dim or self.DEFAULT_BLOCK_DIM)
+        self._module = kernel_module(self.source, cpu=dev.is_cpu, block_dim=bd)
         mod, nl = self._module, len(self.plan.levels)
         self._first = [getattr(mod, f"first_level_{k}_kernel") for k in range(1, nl + 1)]
         self._down = [getattr(mod, f"down_level_{k}_kernel") for k in range(1, nl + 1)]
@@ -462,11 +707,12 @@ class FusedLevelSim(ArticulationSolver):
         return nl + self.substeps * (1 + nl)
 
     def _rows(self, sets: int) -> tuple[wp.array, ...]:
-        """``RX, RV, RM, RF`` with ``sets`` sets each, uninitialised (every entry a launch reads is
-        written first), with zeroed gradients."""
+        """``RX, RV, RM, RF`` with ``sets`` sets each (``[set, slot, segment of its level, world]``),
+        uninitialised (every entry a launch reads is written first), with zeroed gradients."""
         n, c = self.num_envs, self.slot_counts
-        shapes = [(wp.transform, (sets, c["RX"], n), 7), (wp.spatial_vector, (sets, c["RV"], n), 6),
-                  (wp.spatial_matrix, (sets, c["RM"], n), 36), (wp.float32, (sets, c["RF"], n), 1)]  # fmt: skip
+        most = max(len(level) for level in self.plan.levels)
+        shapes = [(wp.transform, (sets, c["RX"], most, n), 7), (wp.spatial_vector, (sets, c["RV"], most, n), 6),
+                  (wp.spatial_matrix, (sets, c["RM"], most, n), 36), (wp.float32, (sets, c["RF"], most, n), 1)]
         return typed_arrays(shapes, self.device, world_major=False, zero_data=False)
 
     def contact_wrenches(self, joint_q: wp.array, joint_qd: wp.array, params: dict[str, wp.array]) -> wp.array:
@@ -493,13 +739,13 @@ class FusedLevelSim(ArticulationSolver):
         bd = self.block_dim or self.DEFAULT_BLOCK_DIM
         ps = [params[k] for k in ("action_strength", "contact_ke", "contact_kd", "contact_kf", "contact_mu")]
         counts = [len(level) for level in self.plan.levels]
-        for kern, cnt in zip(self._first, counts, strict=True):
+        for kern, cnt, table in zip(self._first, counts, self._tables, strict=True):
             wp.launch(kern, dim=(cnt, n), inputs=[joint_q, joint_qd, action, *ps, self.substeps, qb.shape[0],
-                                                  self.dt, 0, 0, 0, *rows], device=dev, block_dim=bd)  # fmt: skip
+                                                  self.dt, 0, 0, 0, *rows, *table], device=dev, block_dim=bd)
         state = [joint_q, joint_qd, qb, qdb, joint_q_out, joint_qd_out, action, *ps]
         for s in range(self.substeps):
             t, tn = s % nsets, (s + 1) % nsets
             common = [*state, self.substeps, qb.shape[0], self.dt, s, t, tn, *rows]
             wp.launch(self._root, dim=n, inputs=common, device=dev, block_dim=bd)
-            for kern, cnt in zip(self._down, counts, strict=True):
-                wp.launch(kern, dim=(cnt, n), inputs=common, device=dev, block_dim=bd)
+            for kern, cnt, table in zip(self._down, counts, self._tables, strict=True):
+                wp.launch(kern, dim=(cnt, n), inputs=[*common, *table], device=dev, block_dim=bd)
