@@ -11,8 +11,9 @@
 #   bash benchmarks/gpu_suite.sh levels_blocks  # issue 4: the level-parallel solver's block size: SHAC epochs vs fused
 #                                             (BLOCKS="4 2 1", ENV=ant, EPOCHS=40, FUSED=1, LIMIT=150 per run,
 #                                             SEGMENTS="true": "true false" adds the thread-per-body variant)
-#   bash benchmarks/gpu_suite.sh fused_levels # issue 4: the generated level kernels against the level solver: GPU
-#                                             tests, then SHAC epochs of both on one card (Ant 40, Humanoid 12; ~7 min)
+#   bash benchmarks/gpu_suite.sh fused_levels # issue 4: the generated level kernels (shared code, and a path per
+#                                             segment) against the level solver: GPU tests, then SHAC epochs of
+#                                             the three on one card (ENVS=ant: 40 epochs, ENVS=humanoid: 12; ~4 min each)
 #   bash benchmarks/gpu_suite.sh profile ENV  # where an epoch's time goes (phases, top ops), SHAC and SHAC-ASAM
 #                                             (ENV_KWARGS='{"solver": "levels"}': the env's options; OPTS="adam")
 #   bash benchmarks/gpu_suite.sh blocks       # issue 3: raw throughput and kernel times per CUDA block size
@@ -112,19 +113,21 @@ case "$what" in
     [ "${FUSED:-1}" = 1 ] && timeout "${LIMIT:-150}" python examples/train_shac.py $C --out "$OUT/e_fused" > /dev/null 2>&1
     median_epochs "$OUT"/e_*
     rm -rf "$OUT"/e_*/checkpoints; tar czf "$OUT/levels_blocks_runs.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d e_*) && rm -rf "$OUT"/e_* ;;
-  fused_levels)  # issue 4: solver="fused_levels" (the fused solver's generated code per segment level) against
-                 # solver="levels", SHAC epochs with the window graph at 8 threads per block, ENVS (default "ant
-                 # humanoid"; 40 Ant epochs, 12 Humanoid), SOLVERS (default "fused_levels levels"), LIMIT (default
-                 # 150) s per run; first its GPU tests (TESTS=0: not)
+  fused_levels)  # issue 4: solver="fused_levels" (the fused solver's generated code per segment level), with
+                 # shared code and with a code path per segment, against solver="levels": SHAC epochs with the
+                 # window graph at 8 threads per block, ENVS (default "ant humanoid"; 40 Ant epochs, 12 Humanoid),
+                 # LIMIT (default 150) s per run; first its GPU tests (TESTS=0: not). ~4 min per robot
     [ "${TESTS:-1}" = 0 ] || timeout 240 python -m pytest -q -m gpu tests/test_gpu.py -k fused_levels \
       -p no:cacheprovider -rf 2>&1 | tail -5
     for E in ${ENVS:-ant humanoid}; do
       N=40; [ "$E" = humanoid ] && N=12
       C="--env $E --seed 0 --device cuda:0 --epochs $N --eval-interval 0 --checkpoint-interval 1000 --progress-bar false"
-      for S in ${SOLVERS:-fused_levels levels}; do
-        timeout "${LIMIT:-150}" python examples/train_shac.py $C --env-kwargs "{\"solver\": \"$S\"}" \
-          --out "$OUT/e_${E}_$S" > /dev/null 2>&1
-        median_epochs "$OUT/e_${E}_$S"
+      for V in 'fused_levels|{"solver": "fused_levels"}' \
+               'fused_levels_per_segment|{"solver": "fused_levels", "solver_options": {"shared_code": false}}' \
+               'levels|{"solver": "levels"}'; do
+        timeout "${LIMIT:-150}" python examples/train_shac.py $C --env-kwargs "${V#*|}" --out "$OUT/e_${E}_${V%%|*}" \
+          > /dev/null 2>&1
+        median_epochs "$OUT/e_${E}_${V%%|*}"
       done
     done
     rm -rf "$OUT"/e_*/checkpoints; tar czf "$OUT/fused_levels_runs.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d e_*) && rm -rf "$OUT"/e_* ;;

@@ -30,7 +30,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--levels", action="store_true",
                    help="also compile the level-parallel solver's module (solver='levels'; one for every robot)")
     p.add_argument("--fused-levels", action="store_true",
-                   help="also compile the envs' generated level kernels (solver='fused_levels'; FREE roots only)")
+                   help="also compile the envs' generated level kernels (solver='fused_levels', with and without "
+                        "shared_code; FREE roots only)")
     p.add_argument("--no-fused", action="store_true", help="skip the envs' fused kernels")
     p.add_argument("--arch", type=int, default=90)
     p.add_argument("--cache", default=".warp-cache", help="Warp kernel cache directory to compile into")
@@ -70,15 +71,15 @@ def main(argv: list[str] | None = None) -> None:
     if args.fused_levels:  # a module per robot (and block size), like the fused kernels
         from torchrl_shac.envs.fused_levels import FusedLevelSim
 
-        for name in args.envs:
-            env = make_env(name, num_envs=1, seed=0, solver="fused_levels")
+        for name, shared in [(n, sh) for n in args.envs for sh in (True, False)]:  # both code layouts
+            env = make_env(name, num_envs=1, seed=0, solver="fused_levels", solver_options={"shared_code": shared})
             for block_dim in args.block_dims:
                 bd = block_dim or FusedLevelSim.DEFAULT_BLOCK_DIM
                 module = kernel_module(env.sim.source, cpu=False, block_dim=bd)
                 t0 = time.perf_counter()
                 wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
-                print(json.dumps({"env": name, "solver": "fused_levels", "block_dim": bd, "module": module.__name__,
-                                  "compile_s": time.perf_counter() - t0}), flush=True)
+                print(json.dumps({"env": name, "solver": "fused_levels", "shared_code": shared, "block_dim": bd,
+                                  "module": module.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
 
     for name in [] if args.no_fused else args.envs:
         env = make_env(name, num_envs=1, seed=0, solver="fused")

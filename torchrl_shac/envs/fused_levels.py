@@ -10,6 +10,15 @@ constants and its intermediates are locals; what crosses launches goes through r
 per-substep sets (``RX``, ``RV``, ``RM``, ``RF``: transforms, spatial vectors, spatial matrices,
 floats; ``[set, slot, world]``, worlds fastest).
 
+**Shared code.** The segments of a level that have the same shape (joints, contact points,
+actuation and leafness per position, and the same parent: an Ant's four legs, a Humanoid's two
+legs, its two arms) run one code path, written once for a canonical chain; the constants that
+differ between them (joint frames and axes, here) are read from a small per-level table
+(``CF``, ``CI``: a row per segment), the others stay literals. A launch's threads then share their
+instructions: Nsight Compute showed the fused kernel waiting mostly on instruction fetch, and a
+split of it into per-subtree code paths (session 16) was slower for that reason
+(docs/solvers.md). ``shared_code=False`` gives each segment a code path of its own.
+
 It exists to be measured against the level solver (whose per-body values all go through global
 rows, each read an atomic add in Warp's adjoint) and the fused solver (one thread per world); on
 the CPU it is only checked, not fast (``tests/test_fused_levels.py``).
