@@ -44,7 +44,7 @@ n=0; for part in "$whl".part.*; do n=$((n + 1)); mkdir -p "p$n"; mv "$part" "p$n
 mv small/* "p$n/" && rmdir small
 cd ..
 rm -rf .warp-cache  # only the current kernels: the call of the smallest part carries it
-"${PYTHON:-python}" benchmarks/precompile_cuda.py --envs ant humanoid --levels --arch 90 --cache .warp-cache
+"${PYTHON:-python}" benchmarks/precompile_cuda.py --envs ant humanoid --levels --fused-levels --arch 90 --cache .warp-cache
 find .warp-cache -name "*.cu" -delete  # Warp loads a cached module from its .cubin and .meta alone
 echo "tree $((tree / MiB)) MiB; parts of $part_mib MiB:"; du -sh .device-wheels/p* .warp-cache
 # the cache goes with the smallest part (pN holds the wheel's rest and the small wheels, ~13 MiB)
@@ -52,15 +52,16 @@ c=1; for k in $(seq 1 "$n"); do
   [ "$(du -sb ".device-wheels/p$k" | cut -f1)" -lt "$(du -sb ".device-wheels/p$c" | cut -f1)" ] && c=$k
 done
 need=$(( tree + $(du -sb ".device-wheels/p$c" | cut -f1) + $(du -sb .warp-cache | cut -f1) ))
-[ "$need" -le $((62 * MiB)) ] || {
-  echo "p$c with .warp-cache and the tree is $((need / MiB)) MiB, over one call's 64 MiB: rerun with a smaller PART_MIB" >&2
-  exit 1
-}
+if [ "$need" -gt $((62 * MiB)) ]; then  # too large beside any part: the cache gets a call of its own, last
+  [ $(( tree + $(du -sb .warp-cache | cut -f1) )) -le $((62 * MiB)) ] || { echo ".warp-cache is too large" >&2; exit 1; }
+  c=0
+fi
 for k in $(seq 1 "$n"); do
   carry="\".device-wheels/p$k\""; [ "$k" = "$c" ] && carry="$carry, \".warp-cache\""
   if [ "$k" = 1 ]; then cmd="mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/"
   else cmd="test -d /tmp/dw && cp .device-wheels/p$k/* /tmp/dw/"; fi
-  [ "$k" = "$n" ] && cmd="$cmd && bash /tmp/dw/install.sh && <work>"
+  [ "$k" = "$n" ] && cmd="$cmd && bash /tmp/dw/install.sh" && [ "$c" != 0 ] && cmd="$cmd && <work>"
   echo "call $k: carry [$carry]: $cmd"
 done
+if [ "$c" = 0 ]; then echo "call $((n + 1)): carry [\".warp-cache\"]: <work> (the cache does not fit beside a part)"; fi
 echo "every call that runs code: export PYTHONPATH=/tmp/site:\$PWD WARP_CACHE_PATH=\$PWD/.warp-cache PYTHONUNBUFFERED=1"
