@@ -8,7 +8,7 @@ thread per (segment, world), a launch per segment level. Its kernels are generat
 like the fused kernel, so a segment's joint axes, offsets, masses, inertias and contact points are
 constants and its intermediates are locals; what crosses launches goes through rows of
 per-substep sets (``RX``, ``RV``, ``RM``, ``RF``: transforms, spatial vectors, spatial matrices,
-floats; ``[set, slot, world]``, worlds fastest).
+floats; ``[set, slot, segment of its level, world]``, worlds fastest).
 
 **Shared code.** The segments of a level that have the same shape (joints, contact points,
 actuation and leafness per position, and the same parent: an Ant's four legs, a Humanoid's two
