@@ -21,7 +21,8 @@ from torchrl.envs.utils import step_mdp
 
 from torchrl_shac.envs import make_env
 from torchrl_shac.envs.articulation import ArticulatedSim
-from torchrl_shac.envs.fused import FusedArticulatedSim, _cache_dir, _mat33, _vec3, generate_kernel_source
+from torchrl_shac.envs.codegen import lit_mat33, lit_vec3
+from torchrl_shac.envs.fused import FusedArticulatedSim, _cache_dir, generate_kernel_source
 
 
 def _pair(env, implicit: bool):
@@ -207,10 +208,10 @@ def test_generated_constants_do_not_carry_float64_rounding_noise():
     a, b = inertia.copy(), inertia.copy()
     a[0, 1] = a[1, 0] = -7.3e-20
     b[0, 1] = b[1, 0] = 9.5e-20
-    assert _mat33(a) == _mat33(b) == _mat33(inertia)
-    assert _vec3([0.3, 1e-18, -0.1]) == _vec3([0.3, 0.0, -0.1])
+    assert lit_mat33(a) == lit_mat33(b) == lit_mat33(inertia)
+    assert lit_vec3([0.3, 1e-18, -0.1]) == lit_vec3([0.3, 0.0, -0.1])
     # real small entries, and small matrices, are kept
     c = inertia.copy()
     c[0, 2] = c[2, 0] = -0.0035
-    assert _mat33(c) != _mat33(inertia)
-    assert _mat33(inertia * 1e-6) != _mat33(np.zeros((3, 3)))
+    assert lit_mat33(c) != lit_mat33(inertia)
+    assert lit_mat33(inertia * 1e-6) != lit_mat33(np.zeros((3, 3)))

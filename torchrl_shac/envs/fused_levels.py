@@ -63,26 +63,23 @@ import numpy as np
 import warp as wp
 
 from torchrl_shac.envs.articulation import ArticulationSolver
-from torchrl_shac.envs.fused import (
+from torchrl_shac.envs.codegen import (
     Code,
-    _emit_body_accel,
-    _emit_body_articulate,
-    _emit_body_dynamics,
-    _emit_body_kinematics,
-    _emit_body_update,
-    _emit_contact_wrench_kernel,
-    _emit_free_root_kinematics,
-    _emit_free_root_update,
-    _emit_joint_forces,
-    _f,
-    _Model,
-    _snap,
-    _vec3,
-    check_block_dim,
-    generated_contact_wrenches,
-    kernel_module,
-    substep_buffers,
+    RobotModel,
+    emit_body_accel,
+    emit_body_articulate,
+    emit_body_dynamics,
+    emit_body_kinematics,
+    emit_body_update,
+    emit_contact_wrench_kernel,
+    emit_free_root_kinematics,
+    emit_free_root_update,
+    emit_joint_forces,
+    lit_f,
+    lit_vec3,
+    snap,
 )
+from torchrl_shac.envs.fused import check_block_dim, generated_contact_wrenches, kernel_module, substep_buffers
 from torchrl_shac.envs.levels import row_sets
 from torchrl_shac.envs.table import typed_arrays
 
@@ -193,7 +190,7 @@ class _Canon:
     differ between the segments as reads of the level's table (:class:`~torchrl_shac.envs.fused.Code`)
     and the others as values (literals in the code)."""
 
-    def __init__(self, m: _Model, segs: dict[int, list[int]], table: _Table) -> None:
+    def __init__(self, m: RobotModel, segs: dict[int, list[int]], table: _Table) -> None:
         self.segs, self.table = segs, table
         ref = next(iter(segs.values()))
         self.bodies = [_B0 + j for j in range(len(ref))]
@@ -264,14 +261,14 @@ class _Canon:
         if all(np.array_equal(v, first) for v in vals.values()):
             return first if kind != "float" else float(first)
         if kind == "vec3":
-            c = self.table.float_columns({i: _snap(v[:3]) for i, v in vals.items()})
+            c = self.table.float_columns({i: snap(v[:3]) for i, v in vals.items()})
             return Code(f"wp.vec3({', '.join(f'CF[i, {c + x}]' for x in range(3))})")
         if kind == "transform":
-            c = self.table.float_columns({i: np.concatenate([_snap(v[:3]), _snap(v[3:7])]) for i, v in vals.items()})
+            c = self.table.float_columns({i: np.concatenate([snap(v[:3]), snap(v[3:7])]) for i, v in vals.items()})
             return Code(f"wp.transform(wp.vec3({', '.join(f'CF[i, {c + x}]' for x in range(3))}), "
                         f"wp.quat({', '.join(f'CF[i, {c + x}]' for x in range(3, 7))}))")  # fmt: skip
         if kind == "mat33":
-            c = self.table.float_columns({i: _snap(v.reshape(3, 3)).reshape(-1) for i, v in vals.items()})
+            c = self.table.float_columns({i: snap(v.reshape(3, 3)).reshape(-1) for i, v in vals.items()})
             return Code(f"wp.mat33({', '.join(f'CF[i, {c + x}]' for x in range(9))})")
         c = self.table.float_columns({i: v.reshape(1) for i, v in vals.items()})
         return Code(f"CF[i, {c}]")
@@ -280,7 +277,7 @@ class _Canon:
 class _Gen:
     """The generator of one robot's level kernels (:func:`generate_level_kernels_source`)."""
 
-    def __init__(self, m: _Model, *, shared_code: bool) -> None:
+    def __init__(self, m: RobotModel, *, shared_code: bool) -> None:
         self.m = m
         self.plan = SegmentPlan(m.parent)
         self.slots = _Slots()
@@ -429,11 +426,11 @@ class _Gen:
                 name = self.act_dof.get(ds + i)
                 if name is not None:
                     kk = ds + i - m.act_offset
-                    self.emit(f"{I}{name} = action[w * NA + {kk}] * ({_f(m.gear[kk])} * strength)")
+                    self.emit(f"{I}{name} = action[w * NA + {kk}] * ({lit_f(m.gear[kk])} * strength)")
 
     def act_canon(self, I: str, c: _Canon) -> None:
         for cd, name in c.act_dof.items():
-            self.emit(f"{I}{name} = action[w * NA + {c.a_index} + {cd - _Q0}] * ({_f(c.gear[cd])} * strength)")
+            self.emit(f"{I}{name} = action[w * NA + {c.a_index} + {cd - _Q0}] * ({lit_f(c.gear[cd])} * strength)")
 
     def header(self, name: str, *, first: bool, table: bool) -> None:
         e = self.emit
@@ -463,7 +460,7 @@ class _Gen:
             e(f"{I}{k} = contact_{k}[w]")
         e(f"{I}strength = action_strength[w]")
         e(f"{I}dt_imp = dt" if self.m.implicit else f"{I}dt_imp = 0.0")
-        e(f"{I}g = {_vec3(self.m.gravity)}")
+        e(f"{I}g = {lit_vec3(self.m.gravity)}")
         e(f"{I}si = (s + num_slots - 1) % num_slots")
         e(f"{I}so = s % num_slots")
 
@@ -478,7 +475,7 @@ class _Gen:
         m, e, plan = self.m, self.emit, self.plan
         seg = plan.segments[g]
         P = m.parent[seg[0]]
-        _emit_free_root_kinematics(m, e, I)
+        emit_free_root_kinematics(m, e, I)
         if P == 0:
             e(f"{I}X_{_P} = X_0")
             e(f"{I}v_{_P} = v_0")
@@ -487,15 +484,15 @@ class _Gen:
             e(f"{I}X_{_P} = {self.row('RX', 'X', P, st)}")
             e(f"{I}v_{_P} = {self.row('RV', 'v', P, st)}")
             e(f"{I}ab_{_P} = {self.row('RV', 'ab', P, st)}")
-        S = {cb: _emit_body_kinematics(c, e, I, cb, qv="qn", qdv="qdn") for cb in c.bodies}
+        S = {cb: emit_body_kinematics(c, e, I, cb, qv="qn", qdv="qdn") for cb in c.bodies}
         for cb in c.bodies:
-            _emit_body_dynamics(c, e, I, cb, dynamics=True)
+            emit_body_dynamics(c, e, I, cb, dynamics=True)
         here = {j: {"b": level, "j": j, "idx": "i"} for j in range(len(c.bodies))}
         if plan.leaf[g]:
             for j in range(len(c.bodies) - 1, -1, -1):
                 cb = c.bodies[j]
-                _emit_joint_forces(c, e, I, cb, c.act_dof, qv="qn", qdv="qdn")
-                _emit_body_articulate(c, e, I, cb, [cb + 1] if j + 1 < len(c.bodies) else [], S[cb])
+                emit_joint_forces(c, e, I, cb, c.act_dof, qv="qn", qdv="qdn")
+                emit_body_articulate(c, e, I, cb, [cb + 1] if j + 1 < len(c.bodies) else [], S[cb])
                 self.store_joint_rows(I, c, cb, st, here[j], S[cb], kin=True, art=True)
             e(f"{I}{self.row('RM', 'Ia', **here[0], st=st)} = Ia_{_B0}")
             e(f"{I}{self.row('RV', 'pa', **here[0], st=st)} = pa_{_B0}")
@@ -533,8 +530,8 @@ class _Gen:
         inner = [g for g in range(len(plan.segments)) if not plan.leaf[g]]
         self.act_real(I4, [b for g in inner for b in plan.segments[g]])
         self.read_real(I4, [0, *(b for g in inner for b in plan.segments[g])], "start")
-        _emit_free_root_kinematics(m, e, I4)
-        _emit_body_dynamics(m, e, I4, 0, dynamics=True)
+        emit_free_root_kinematics(m, e, I4)
+        emit_body_dynamics(m, e, I4, 0, dynamics=True)
 
         def kids(b: int) -> list[int]:
             # a child that starts a leaf segment hands its part over in rows; the others are locals here
@@ -551,16 +548,16 @@ class _Gen:
                 S = self.load_joint_rows(I4, m, b, "t", loc, pre="", S=True, U=False)
                 e(f"{I4}I_{b} = {self.row('RM', 'I', b, 't')}")
                 e(f"{I4}p_{b} = {self.row('RV', 'p', b, 't')}")
-                _emit_joint_forces(m, e, I4, b, self.act_dof)
-                _emit_body_articulate(m, e, I4, b, kids(b), S)
+                emit_joint_forces(m, e, I4, b, self.act_dof)
+                emit_body_articulate(m, e, I4, b, kids(b), S)
                 self.store_joint_rows(I4, m, b, "t", loc, S, kin=False, art=True)
-        _emit_body_articulate(m, e, I4, 0, kids(0), ())
-        arm0 = [_f(m.armature[i]) for i in range(6)]
+        emit_body_articulate(m, e, I4, 0, kids(0), ())
+        arm0 = [lit_f(m.armature[i]) for i in range(6)]
         e(f"{I4}D_0 = IA_0 + wp.spatial_matrix("
           f"{', '.join(arm0[r] if r == c else '0.0' for r in range(6) for c in range(6))})")  # fmt: skip
         e(f"{I4}acc_0 = solve6(D_0, -pA_0)")
         e(f"{I4}{self.row('RV', 'acc', 0, 't')} = acc_0")
-        outs_q, outs_qd = _emit_free_root_update(m, e, I4)
+        outs_q, outs_qd = emit_free_root_update(m, e, I4)
         e(f"{I4}if s < num_substeps - 1:")
         for i, x in enumerate(outs_q):
             e(f"{I4}{I4}q_buf[so, w * NQ + {i}] = {x}")
@@ -588,12 +585,12 @@ class _Gen:
             e(f"{I8}acc_{_P} = {self.row('RV', 'acc', P, 't')}")
             for j, cb in enumerate(c.bodies):
                 S = self.load_joint_rows(I8, c, cb, "t", {"b": level, "j": j, "idx": "i"}, pre="o", S=True, U=True)
-                _emit_body_accel(c, e, I8, cb, S, pre="o")
+                emit_body_accel(c, e, I8, cb, S, pre="o")
             if not plan.leaf[g]:
                 j = len(c.bodies) - 1
                 e(f"{I8}{self.row('RV', 'acc', level, 't', j=j, idx='i')} = acc_{c.bodies[-1]}")
             for cb in c.bodies:
-                _emit_body_update(c, e, I8, cb)
+                emit_body_update(c, e, I8, cb)
             e(f"{I8}if s < num_substeps - 1:")
             self.write_canon(I12, c, "buf")
             self.read_root(I12, "next")
@@ -633,7 +630,7 @@ def generate_level_kernels_source(
     points, actuation and leafness per position, and the same parent) run one code path whose
     differing constants are read from the level's tables; otherwise each segment has code of its
     own with every constant a literal."""
-    m = _Model(builder, gear, act_offset)
+    m = RobotModel(builder, gear, act_offset)
     m.implicit = bool(implicit)
     if not m.floating:
         raise NotImplementedError("solver='fused_levels' needs a FREE root (use solver='levels' or 'fused').")
@@ -658,7 +655,7 @@ def generate_level_kernels_source(
     gen.root_kernel()
     for k in range(1, len(gen.plan.levels) + 1):
         gen.down_kernel(k)
-    _emit_contact_wrench_kernel(m, e)
+    emit_contact_wrench_kernel(m, e)
     return LevelKernels("\n".join(gen.lines) + "\n", gen.plan, gen.slots.counts(), [t.arrays() for t in gen.tables],
                         [[(lo, count) for lo, count, _, _ in level] for level in gen.groups])
 

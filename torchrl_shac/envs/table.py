@@ -50,8 +50,8 @@ import warp as wp
 
 from torchrl_shac.envs._bridge import warp_view
 from torchrl_shac.envs.articulation import ArticulationSolver
+from torchrl_shac.envs.codegen import RobotModel
 from torchrl_shac.envs.fused import (
-    _Model,
     check_block_dim,
     contact_inertia_blocks,
     crf,
@@ -92,7 +92,7 @@ class RobotTables:
     """
 
     def __init__(self, builder: newton.ModelBuilder, gear, act_offset: int) -> None:
-        m = _Model(builder, gear, act_offset)
+        m = RobotModel(builder, gear, act_offset)
         self.floating = m.floating
         self.nq, self.nd, self.na = m.nq, m.nd, len(m.gear)
         ident = np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float64)
