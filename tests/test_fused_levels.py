@@ -94,3 +94,16 @@ def test_without_shared_code_each_segment_has_its_own_code_path():
 def test_block_dim_is_checked():
     with pytest.raises(ValueError, match="block_dim must be None or an int"):
         make_test_env("ant", num_envs=1, solver="fused_levels", solver_options={"block_dim": 0})
+
+
+def test_shac_trainer_runs_on_it(tmp_path):
+    """``env_kwargs={"solver": "fused_levels"}``: the SHAC trainer's windows and evaluations run on it."""
+    from torchrl_shac.trainers import SHACConfig, SHACTrainer
+
+    cfg = SHACConfig.for_env("ant", num_envs=4, horizon=4, epochs=2, eval_envs=2, critic_minibatches=2, device="cpu",
+                             logger="none", progress_bar=False, out_dir=str(tmp_path), eval_interval=0,
+                             env_kwargs={"solver": "fused_levels"})  # fmt: skip
+    trainer = SHACTrainer(cfg)
+    summary = trainer.train()
+    assert summary["solver"] == "fused_levels" and summary["epochs"] == 2
+    assert trainer.env.base_env.num_nonfinite_grads == 0 and summary["final_eval_reward"] is not None
