@@ -113,18 +113,20 @@ case "$what" in
     [ "${FUSED:-1}" = 1 ] && timeout "${LIMIT:-150}" python examples/train_shac.py $C --out "$OUT/e_fused" > /dev/null 2>&1
     median_epochs "$OUT"/e_*
     rm -rf "$OUT"/e_*/checkpoints; tar czf "$OUT/levels_blocks_runs.tar.gz" -C "$OUT" $(cd "$OUT" && ls -d e_*) && rm -rf "$OUT"/e_* ;;
-  fused_levels)  # issue 4: solver="fused_levels" (the fused solver's generated code per segment level), with
-                 # shared code and with a code path per segment, against solver="levels": SHAC epochs with the
-                 # window graph at 8 threads per block, ENVS (default "ant humanoid"; 40 Ant epochs, 12 Humanoid),
-                 # LIMIT (default 150) s per run; first its GPU tests (TESTS=0: not). ~4 min per robot
+  fused_levels)  # issue 4: solver="fused_levels" (the fused solver's generated code per segment level, shared
+                 # code) against solver="levels", and for the robots in PER_SEGMENT (default "ant") fused_levels with
+                 # a code path per segment: SHAC epochs with the window graph at 8 threads per block, ENVS (default
+                 # "ant humanoid"; 40 Ant epochs, 12 Humanoid), LIMIT (default 150) s per run; first its GPU tests
+                 # (TESTS=0: not). ~3-4 min per robot
     [ "${TESTS:-1}" = 0 ] || timeout 240 python -m pytest -q -m gpu tests/test_gpu.py -k fused_levels \
       -p no:cacheprovider -rf 2>&1 | tail -5
     for E in ${ENVS:-ant humanoid}; do
       N=40; [ "$E" = humanoid ] && N=12
       C="--env $E --seed 0 --device cuda:0 --epochs $N --eval-interval 0 --checkpoint-interval 1000 --progress-bar false"
-      for V in 'fused_levels|{"solver": "fused_levels"}' \
-               'fused_levels_per_segment|{"solver": "fused_levels", "solver_options": {"shared_code": false}}' \
-               'levels|{"solver": "levels"}'; do
+      VS=('fused_levels|{"solver": "fused_levels"}' 'levels|{"solver": "levels"}')
+      case " ${PER_SEGMENT:-ant} " in *" $E "*)
+        VS+=('fused_levels_per_segment|{"solver": "fused_levels", "solver_options": {"shared_code": false}}') ;; esac
+      for V in "${VS[@]}"; do
         timeout "${LIMIT:-150}" python examples/train_shac.py $C --env-kwargs "${V#*|}" --out "$OUT/e_${E}_${V%%|*}" \
           > /dev/null 2>&1
         median_epochs "$OUT/e_${E}_${V%%|*}"
