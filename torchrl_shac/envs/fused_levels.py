@@ -187,7 +187,7 @@ class _Contacts:
 class _Canon:
     """The segments of one shape group (same joints, contact points and actuation per position) as
     one canonical chain: the attributes the fused solver's emitters read, with the constants that
-    differ between the segments as reads of the level's table (:class:`~torchrl_shac.envs.fused.Code`)
+    differ between the segments as reads of the level's table (:class:`~torchrl_shac.envs.codegen.Code`)
     and the others as values (literals in the code)."""
 
     def __init__(self, m: RobotModel, segs: dict[int, list[int]], table: _Table) -> None:
@@ -285,6 +285,12 @@ class _Gen:
         self.emit = self.lines.append
         self.act_dof = {m.act_offset + k: f"tau_act_{k}" for k in range(len(m.gear))}
         plan = self.plan
+        if shared_code:  # a level's segments of one shape side by side (stable: first occurrence first)
+            for segs in plan.levels:
+                first: dict[tuple, int] = {}
+                for idx, g in enumerate(segs):
+                    first.setdefault(self._shape(g), idx)
+                segs.sort(key=lambda g: first[self._shape(g)])
         self.where: dict[int, tuple[int, int, int]] = {}  # body -> (level, position in segment, thread index)
         for k, segs in enumerate(plan.levels, start=1):
             for idx, g in enumerate(segs):
