@@ -20,8 +20,9 @@ split of it into per-subtree code paths (session 16) was slower for that reason
 (docs/solvers.md). ``shared_code=False`` gives each segment a code path of its own.
 
 It exists to be measured against the level solver (whose per-body values all go through global
-rows, each read an atomic add in Warp's adjoint) and the fused solver (one thread per world); on
-the CPU it is only checked, not fast (``tests/test_fused_levels.py``).
+rows, each read an atomic add in Warp's adjoint) and the fused solver (one thread per world). On
+the CPU it is checked (``tests/test_fused_levels.py``) but slow: 715 Ant env-steps/s forward+backward
+at 64 worlds against the table solver's 5,363 (docs/benchmarks.md, session 23).
 
 **Segments.** Outside the FREE root, the bodies are cut into chains whose bodies, but the last,
 have one child each (an Ant's leg: hip, ankle; a Humanoid's leg: thigh, shin, foot; its abdomen:
