@@ -42,10 +42,11 @@ ROBOT_MODULES = frozenset({"test_actor_window.py", "test_ant_humanoid.py", "test
                            "test_table_solver.py"})
 #: two workers' jobs, of about equal work (first compiles on a 2-core machine: the table solver,
 #: the robots' CPU default, ~20 s; the docs' pendulum ~5 s, the Newton path ~50 s and the
-#: fused-solver test variants ~45 s, which need it, the generated level kernels' Ant variants ~45 s;
+#: fused-solver test variants ~45 s, which need it, the generated level kernels' Ant variants ~45 s
+#: and planar robots ~30 s;
 #: Cartpole ~5 s, Humanoid ~65, Ant ~27, Cheetah ~16, Hopper ~9, the Humanoid's level kernels ~45 s),
 #: what the early tests need first
-WORKERS = (("table", "docs_pendulum", "newton", "fused_solver", "fused_levels_ant"),
+WORKERS = (("table", "docs_pendulum", "newton", "fused_solver", "fused_levels_ant", "fused_levels_planar"),
            ("cartpole", "humanoid", "ant", "cheetah", "hopper", "fused_levels_humanoid"))
 
 _workers: list[dict] = []

@@ -16,9 +16,9 @@ Jobs: ``cartpole`` (its env's kernels), ``ant``, ``humanoid``, ``hopper``, ``che
 solver's kernel of each robot); ``newton`` (Newton's Featherstone path and its forward kinematics, as
 ``solver="newton"`` and the Newton reference in ``test_fused_solver.py`` use them); ``fused_solver``
 (the solver pairs of ``test_fused_solver.py::test_same_equations_as_newton_per_substep``, built by
-that file's own ``_pair``); ``fused_levels_ant``, ``fused_levels_humanoid`` (the generated level
-kernels of ``tests/test_fused_levels.py``, the Ant's also with explicit contact and without shared
-code); ``table`` (the table-driven solver's module, the same for every
+that file's own ``_pair``); ``fused_levels_ant``, ``fused_levels_humanoid``, ``fused_levels_planar``
+(the generated level kernels of ``tests/test_fused_levels.py``, the Ant's also with explicit contact
+and without shared code; Hopper and Cheetah); ``table`` (the table-driven solver's module, the same for every
 robot); ``docs_pendulum`` (the custom env of ``docs/tutorials``, which the
 Sphinx doctest build compiles).
 """
@@ -32,8 +32,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROBOTS = ("ant", "humanoid", "hopper", "cheetah")
-JOBS = ("cartpole", *ROBOTS, "newton", "fused_solver", "fused_levels_ant", "fused_levels_humanoid", "table",
-        "docs_pendulum")
+JOBS = ("cartpole", *ROBOTS, "newton", "fused_solver", "fused_levels_ant", "fused_levels_humanoid",
+        "fused_levels_planar", "table", "docs_pendulum")
 
 
 def _step(env):
@@ -80,6 +80,9 @@ def run(job: str) -> None:
             _step(make_test_env("ant", num_envs=1, solver="fused_levels", **kw))
     elif job == "fused_levels_humanoid":
         _step(make_test_env("humanoid", num_envs=1, solver="fused_levels"))
+    elif job == "fused_levels_planar":
+        for name in ("hopper", "cheetah"):
+            _step(make_test_env(name, num_envs=1, solver="fused_levels"))
     elif job == "table":  # the table-driven solver's one module (every robot shares it)
         _step(make_test_env("ant", num_envs=1, solver="table"))
     elif job == "docs_pendulum":

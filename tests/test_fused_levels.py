@@ -1,4 +1,5 @@
-"""The generated level kernels (``solver="fused_levels"``) against the fused solver (CPU).
+"""The generated level kernels (``solver="fused_levels"``) against the fused solver (CPU): Ant and
+Humanoid (FREE roots), Hopper and Cheetah (a world-attached root).
 
 Both integrate the fused solver's model from the same generated per-body code; the level kernels
 spread each world's substep over a thread per segment and a launch per segment level, so states
@@ -19,7 +20,8 @@ from torchrl_shac.envs.fused_levels import FusedLevelSim, SegmentPlan
 
 
 @pytest.mark.parametrize("name, implicit, shared_code", [("ant", True, True), ("ant", False, True),
-                                                         ("ant", True, False), ("humanoid", True, True)])
+                                                         ("ant", True, False), ("humanoid", True, True),
+                                                         ("hopper", True, True), ("cheetah", True, True)])
 def test_same_states_as_fused(name, implicit, shared_code):
     env = make_test_env(name, num_envs=4)
     td = env.reset()  # stochastic init: feet on or near the ground, random joint angles and rates
@@ -31,7 +33,7 @@ def test_same_states_as_fused(name, implicit, shared_code):
     assert_same_states(sims, actions, q, qd, params)
 
 
-@pytest.mark.parametrize("name, steps, rtol", [("ant", 3, 1e-4), ("humanoid", 2, 1e-2)])
+@pytest.mark.parametrize("name, steps, rtol", [("ant", 3, 1e-4), ("humanoid", 2, 1e-2), ("cheetah", 3, 1e-4)])
 def test_same_gradients_as_fused(name, steps, rtol):
     """Gradients of a short rollout's return w.r.t. the actions, the initial state and every
     physics parameter (in contact), through the tape of the level kernels' launches."""
@@ -45,6 +47,8 @@ def test_same_gradients_as_fused(name, steps, rtol):
     # level 1 has two code paths (the abdomen, which is no leaf, and the arms), level 2 one (the legs)
     ("humanoid", [[1, 2], [3, 4, 5], [6, 7, 8], [9, 10], [11, 12]], [[0, 3, 4], [1, 2]],
      [False, True, True, True, True], [[(0, 1), (1, 2)], [(0, 2)]]),
+    # a world-attached root (x, z, pitch): the Cheetah's back and front legs (thigh, shin, foot), one path
+    ("cheetah", [[1, 2, 3], [4, 5, 6]], [[0, 1]], [True, True], [[(0, 2)]]),
 ])  # fmt: skip
 def test_segment_plan(name, segments, levels, leaf, groups):
     env = make_test_env(name, num_envs=1, solver="fused_levels")
@@ -74,14 +78,6 @@ def test_contact_wrenches_equal_the_fused_solvers():
     fused, levels = solver_pair(env, (FusedArticulatedSim, FusedLevelSim), env.sim.substeps)
     fa, fb = (wp.to_torch(s.contact_wrenches(wp.from_torch(q), wp.from_torch(qd), wparams)) for s in (fused, levels))
     assert fa.abs().max() > 0 and torch.equal(fa, fb)
-
-
-def test_a_world_attached_root_is_refused():
-    with pytest.raises(ValueError, match="solver='fused_levels': HopperEnv supports"):  # the planar robots' envs
-        make_test_env("hopper", num_envs=1, solver="fused_levels")
-    env = make_test_env("hopper", num_envs=1, solver="table")
-    with pytest.raises(NotImplementedError, match="solver='fused_levels' needs a FREE root"):
-        solver_pair(env, (FusedLevelSim,), env.sim.substeps)
 
 
 def test_without_shared_code_each_segment_has_its_own_code_path():

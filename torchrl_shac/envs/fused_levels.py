@@ -24,7 +24,8 @@ rows, each read an atomic add in Warp's adjoint) and the fused solver (one threa
 the CPU it is checked (``tests/test_fused_levels.py``) but slow: 715 Ant env-steps/s forward+backward
 at 64 worlds against the table solver's 5,363 (docs/benchmarks.md, session 23).
 
-**Segments.** Outside the FREE root, the bodies are cut into chains whose bodies, but the last,
+**Segments.** Outside the root (a FREE root, like the Ant's and the Humanoid's, or one jointed to
+the world, like the planar robots' x, z, pitch), the bodies are cut into chains whose bodies, but the last,
 have one child each (an Ant's leg: hip, ankle; a Humanoid's leg: thigh, shin, foot; its abdomen:
 waist, pelvis). A segment's *level* is one more than its parent segment's (1 below the root). A
 segment that ends in a leaf is a *leaf segment*.
@@ -34,7 +35,8 @@ segment that ends in a leaf is a *leaf segment*.
 1. **Root** (a thread per world): the root's kinematics and dynamics at ``s``; the up passes of
    the segments that do not end in a leaf, bottom to top (their bodies' inertias, bias forces and
    motion subspaces from rows, their children's parts from rows or from this thread); the root's
-   articulated inertia, its 6x6 solve, its acceleration (a row) and its semi-implicit Euler update.
+   articulated inertia, its solve (6x6 for a FREE root; a world-attached root's joint is eliminated
+   like any other), its acceleration (a row) and its semi-implicit Euler update.
 2. **Down**, one launch per segment level: a segment's joint accelerations from its parent's
    acceleration (a row), the semi-implicit Euler update of its dofs, then (but after the last
    substep) its kinematics, inertias and contacts at ``s + 1``, from the root's new state (read from
@@ -90,7 +92,7 @@ I4 = "    "
 
 
 class SegmentPlan:
-    """The segments of a FREE-rooted tree (fused model: one body per joint).
+    """The segments of a tree (fused model: one body per joint), outside its root.
 
     Args:
         parent: per body, its parent (``-1`` for the root, body 0); parents precede children.
@@ -471,6 +473,15 @@ class _Gen:
         e(f"{I}si = (s + num_slots - 1) % num_slots")
         e(f"{I}so = s % num_slots")
 
+    def root_pose(self, I: str) -> list[str]:
+        """The root's pose ``X_0``, the solve frame's origin ``o``, its twist ``v_0`` and bias
+        acceleration ``ab_0`` from ``q_*``, ``qd_*``; returns a world-attached root's motion
+        subspace columns (none for a FREE root)."""
+        if self.m.floating:
+            emit_free_root_kinematics(self.m, self.emit, I)
+            return []
+        return emit_body_kinematics(self.m, self.emit, I, 0)
+
     def branch(self, lo: int, count: int) -> str:
         return f"if i == {lo}:" if count == 1 else f"if i >= {lo} and i < {lo + count}:"
 
@@ -482,7 +493,7 @@ class _Gen:
         m, e, plan = self.m, self.emit, self.plan
         seg = plan.segments[g]
         P = m.parent[seg[0]]
-        emit_free_root_kinematics(m, e, I)
+        self.root_pose(I)
         if P == 0:
             e(f"{I}X_{_P} = X_0")
             e(f"{I}v_{_P} = v_0")
@@ -535,9 +546,9 @@ class _Gen:
         e(f"{I4}w = wp.tid()")
         self.params(I4)
         inner = [g for g in range(len(plan.segments)) if not plan.leaf[g]]
-        self.act_real(I4, [b for g in inner for b in plan.segments[g]])
+        self.act_real(I4, [0, *(b for g in inner for b in plan.segments[g])])
         self.read_real(I4, [0, *(b for g in inner for b in plan.segments[g])], "start")
-        emit_free_root_kinematics(m, e, I4)
+        S0 = self.root_pose(I4)
         emit_body_dynamics(m, e, I4, 0, dynamics=True)
 
         def kids(b: int) -> list[int]:
@@ -558,13 +569,18 @@ class _Gen:
                 emit_joint_forces(m, e, I4, b, self.act_dof)
                 emit_body_articulate(m, e, I4, b, kids(b), S)
                 self.store_joint_rows(I4, m, b, "t", loc, S, kin=False, art=True)
-        emit_body_articulate(m, e, I4, 0, kids(0), ())
-        arm0 = [lit_f(m.armature[i]) for i in range(6)]
-        e(f"{I4}D_0 = IA_0 + wp.spatial_matrix("
-          f"{', '.join(arm0[r] if r == c else '0.0' for r in range(6) for c in range(6))})")  # fmt: skip
-        e(f"{I4}acc_0 = solve6(D_0, -pA_0)")
+        if m.floating:
+            emit_body_articulate(m, e, I4, 0, kids(0), ())
+            arm0 = [lit_f(m.armature[i]) for i in range(6)]
+            e(f"{I4}D_0 = IA_0 + wp.spatial_matrix("
+              f"{', '.join(arm0[r] if r == c else '0.0' for r in range(6) for c in range(6))})")  # fmt: skip
+            e(f"{I4}acc_0 = solve6(D_0, -pA_0)")
+        else:  # a world-attached root: its joint eliminated like any other (the world does not accelerate)
+            emit_joint_forces(m, e, I4, 0, self.act_dof)
+            emit_body_articulate(m, e, I4, 0, kids(0), S0)
+            emit_body_accel(m, e, I4, 0, S0)
         e(f"{I4}{self.row('RV', 'acc', 0, 't')} = acc_0")
-        outs_q, outs_qd = emit_free_root_update(m, e, I4)
+        outs_q, outs_qd = emit_free_root_update(m, e, I4) if m.floating else emit_body_update(m, e, I4, 0)
         e(f"{I4}if s < num_substeps - 1:")
         for i, x in enumerate(outs_q):
             e(f"{I4}{I4}q_buf[so, w * NQ + {i}] = {x}")
@@ -639,8 +655,6 @@ def generate_level_kernels_source(
     own with every constant a literal."""
     m = RobotModel(builder, gear, act_offset)
     m.implicit = bool(implicit)
-    if not m.floating:
-        raise NotImplementedError("solver='fused_levels' needs a FREE root (use solver='levels' or 'fused').")
     gen = _Gen(m, shared_code=shared_code)
     e = gen.emit
     e("import warp as wp")
@@ -668,7 +682,7 @@ def generate_level_kernels_source(
 
 
 class FusedLevelSim(ArticulationSolver):
-    """``num_envs`` copies of one FREE-rooted robot: generated kernels, a thread per segment and a
+    """``num_envs`` copies of one robot: generated kernels, a thread per segment and a
     launch per segment level (see the module docstring).
 
     The same :class:`~torchrl_shac.envs.articulation.ArticulationSolver` arguments and contract,

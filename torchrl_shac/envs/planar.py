@@ -70,7 +70,7 @@ class PlanarLocomotionEnv(LocomotionEnv):
     """
 
     #: every solver; the fused and table ones eliminate the world-attached D6 root like any other joint
-    solvers = ("fused", "newton", "table", "levels")
+    solvers = ("fused", "newton", "table", "levels", "fused_levels")
     #: start pose: root (x, z, pitch) and joint angles, in generalized coordinates
     start_root: Sequence[float] = (0.0, 0.0, 0.0)
     #: root position of the asset's torso (world frame) at ``joint_q = 0``
