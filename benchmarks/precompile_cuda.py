@@ -30,9 +30,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--levels", action="store_true",
                    help="also compile the level-parallel solver's module (solver='levels'; one for every robot)")
     p.add_argument("--fused-levels", action="store_true",
-                   help="also compile the envs' generated level kernels (solver='fused_levels', with and without "
-                        "shared_code; FREE roots only)")
+                   help="also compile the envs' generated level kernels (solver='fused_levels'; with shared code, "
+                        "and for --per-segment also without)")
     p.add_argument("--no-fused", action="store_true", help="skip the envs' fused kernels")
+    p.add_argument("--per-segment", nargs="*", default=["ant"],
+                   help="with --fused-levels: the envs also compiled with a code path per segment "
+                        "(shared_code=False; the Humanoid's took over 30 min of NVRTC on a 2-core CPU, so by "
+                        "default only the Ant's, as gpu_suite.sh fused_levels measures it)")
     p.add_argument("--arch", type=int, default=90)
     p.add_argument("--cache", default=".warp-cache", help="Warp kernel cache directory to compile into")
     p.add_argument("--block-dims", nargs="+", type=int, default=[0],
@@ -71,7 +75,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.fused_levels:  # a module per robot (and block size), like the fused kernels
         from torchrl_shac.envs.fused_levels import FusedLevelSim
 
-        for name, shared in [(n, sh) for n in args.envs for sh in (True, False)]:  # both code layouts
+        layouts = [(n, True) for n in args.envs] + [(n, False) for n in args.envs if n in args.per_segment]
+        for name, shared in layouts:
             env = make_env(name, num_envs=1, seed=0, solver="fused_levels", solver_options={"shared_code": shared})
             for block_dim in args.block_dims:
                 bd = block_dim or FusedLevelSim.DEFAULT_BLOCK_DIM

@@ -3,13 +3,15 @@
 # beside this working tree (a call carries 64 MiB in all, the tracked tree included). Run from the
 # repository root with the venv active:
 #
-#   bash benchmarks/stage_device.sh        # ~7 min on the 2-core CPU machine (wheels 1 min, cubins 5.5 min)
+#   bash benchmarks/stage_device.sh        # ~15-20 min on the 2-core CPU machine (wheels 1 min, the rest cubins)
+#   KEEP_CACHE=1 bash benchmarks/stage_device.sh   # keeps an existing .warp-cache compiled at this code
 #
 # It writes (git-ignored, so they do NOT survive into a later session's fresh checkout):
 #   .device-wheels/p1..pN  the warp-lang wheel in N parts sized to fit beside the tree (checked by its
 #                          sha256 on the device); the small wheels, newton and install.sh in pN;
-#   .warp-cache            the fused Ant and Humanoid kernels and the level solver's module compiled for
-#                          sm_90 (cubins only; no NVRTC wait on the device).
+#   .warp-cache            the fused Ant and Humanoid kernels, the level solver's module and the generated
+#                          level kernels (fused_levels) compiled for sm_90 (cubins only; no NVRTC wait on
+#                          the device).
 # Then N calls back to back (the machine is released after 30 s idle; if a call says the machine was
 # taken back, start again from call 1). It prints them; the first is
 #   carry [".device-wheels/p1"]:  mkdir -p /tmp/dw && cp .device-wheels/p1/* /tmp/dw/
@@ -17,8 +19,8 @@
 # machine, i.e. after a take-back), the last, carrying pN: `test -d /tmp/dw && cp .device-wheels/pN/*
 # /tmp/dw/ && bash /tmp/dw/install.sh && <work>`, with, in every call that runs code:
 #   export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=$PWD/.warp-cache PYTHONUNBUFFERED=1
-# .warp-cache goes with the call of the smallest part (checked to fit; the tracked tree grows over the
-# sessions: session 15's no longer fitted beside p1 and the cache).
+# .warp-cache goes with the call of the smallest part if it fits there, else in a call of its own after
+# the last part (the tracked tree grows over the sessions: session 15's no longer fitted beside p1 and the cache).
 # Anything a later session needs (checkpoints to resume, policies to evaluate) must come back through
 # $OUT and be committed: see docs/benchmarks.md, *Owed measurements*.
 set -euo pipefail
@@ -43,8 +45,12 @@ split -b "${part_mib}M" -d "$whl" "$whl.part." && rm "$whl"
 n=0; for part in "$whl".part.*; do n=$((n + 1)); mkdir -p "p$n"; mv "$part" "p$n/"; done
 mv small/* "p$n/" && rmdir small
 cd ..
-rm -rf .warp-cache  # only the current kernels: the call of the smallest part carries it
-"${PYTHON:-python}" benchmarks/precompile_cuda.py --envs ant humanoid --levels --fused-levels --arch 90 --cache .warp-cache
+if [ "${KEEP_CACHE:-0}" = 1 ] && [ -d .warp-cache ]; then  # a cache compiled at this code (~15 min of NVRTC saved)
+  echo "keeping .warp-cache (KEEP_CACHE=1)"
+else
+  rm -rf .warp-cache  # only the current kernels: the call of the smallest part carries it
+  "${PYTHON:-python}" benchmarks/precompile_cuda.py --envs ant humanoid --levels --fused-levels --arch 90 --cache .warp-cache
+fi
 find .warp-cache -name "*.cu" -delete  # Warp loads a cached module from its .cubin and .meta alone
 echo "tree $((tree / MiB)) MiB; parts of $part_mib MiB:"; du -sh .device-wheels/p* .warp-cache
 # the cache goes with the smallest part (pN holds the wheel's rest and the small wheels, ~13 MiB)
