@@ -194,11 +194,10 @@ class _Canon:
     and the others as values (literals in the code)."""
 
     def __init__(self, m: RobotModel, segs: dict[int, list[int]], table: _Table) -> None:
-        self.segs, self.table = segs, table
+        self.table = table
         ref = next(iter(segs.values()))
         self.bodies = [_B0 + j for j in range(len(ref))]
         self.implicit = m.implicit
-        self.floating = False
         self.parent = {_B0 + j: (_P if j == 0 else _B0 + j - 1) for j in range(len(ref))}
         self.kind, self.q_start, self.qd_start = {}, {}, {}
         attrs = ("axis", "X_p", "X_c_inv", "com", "mass", "inertia", "armature", "damping", "stiffness", "rest_q",
@@ -288,12 +287,13 @@ class _Gen:
         self.emit = self.lines.append
         self.act_dof = {m.act_offset + k: f"tau_act_{k}" for k in range(len(m.gear))}
         plan = self.plan
+        shape = {g: self._shape(g) for g in range(len(plan.segments))}
         if shared_code:  # a level's segments of one shape side by side (stable: first occurrence first)
             for segs in plan.levels:
                 first: dict[tuple, int] = {}
                 for idx, g in enumerate(segs):
-                    first.setdefault(self._shape(g), idx)
-                segs.sort(key=lambda g: first[self._shape(g)])
+                    first.setdefault(shape[g], idx)
+                segs.sort(key=lambda g: first[shape[g]])
         self.where: dict[int, tuple[int, int, int]] = {}  # body -> (level, position in segment, thread index)
         for k, segs in enumerate(plan.levels, start=1):
             for idx, g in enumerate(segs):
@@ -306,7 +306,7 @@ class _Gen:
         for k, segs in enumerate(plan.levels):
             runs: list[list[int]] = []
             for idx, g in enumerate(segs):
-                if shared_code and runs and self._shape(segs[runs[-1][0]]) == self._shape(g):
+                if shared_code and runs and shape[segs[runs[-1][0]]] == shape[g]:
                     runs[-1].append(idx)
                 else:
                     runs.append([idx])
@@ -343,45 +343,44 @@ class _Gen:
         _, lin, ang = (m or self.m).kind[b]
         return lin + ang
 
-    def load_joint_rows(self, I: str, m, b: int, st: str, loc: dict, *, pre: str, S: bool, U: bool) -> list[str]:
-        """Load body ``b``'s (of model ``m``, its rows at ``loc``) motion subspace and velocity-product
-        term (``S``), and its ``U``, ``u``, ``D^-1`` (``U``) from set ``st`` as ``{pre}S_b_i``,
-        ``{pre}c_b``, ...; returns the S names."""
-        e, k = self.emit, self.k(b, m)
-        names = [f"{pre}S_{b}_{i}" for i in range(k)]
-        if S:
-            for i in range(k):
-                e(f"{I}{names[i]} = {self.row('RV', 'S', **loc, st=st, x=i)}")
-            e(f"{I}{pre}c_{b} = {self.row('RV', 'c', **loc, st=st)}")
-        if U:
-            for i in range(k):
-                e(f"{I}{pre}U_{b}_{i} = {self.row('RV', 'U', **loc, st=st, x=i)}")
-                e(f"{I}{pre}u_{b}_{i} = {self.row('RF', 'u', **loc, st=st, x=i)}")
-            if k == 1:
-                e(f"{I}{pre}Dinv_{b} = {self.row('RF', 'Dinv', **loc, st=st, x=0)}")
-            else:
-                entries = ", ".join(self.row("RF", "Dinv", **loc, st=st, x=x) for x in range(k * k))
-                e(f"{I}{pre}Dinv_{b} = wp.mat{k}{k}({entries})")
-        return names
-
-    def store_joint_rows(self, I: str, m, b: int, st: str, loc: dict, S: Sequence[str], *, kin: bool,
-                         art: bool) -> None:
-        """Store body ``b``'s ``S``, ``c`` (``kin``) and ``U``, ``u``, ``D^-1`` (``art``) into set ``st``."""
-        e, k = self.emit, self.k(b, m)
+    def joint_rows(self, m, b: int, st: str, loc: dict, *, pre: str, kin: bool, art: bool) -> list[tuple[str, str]]:
+        """``(row entry, local name)`` of body ``b`` (of model ``m``, its rows at ``loc``) in set
+        ``st``: its motion subspace and velocity-product term (``kin``), its ``U``, ``u`` and
+        ``D^-1`` (``art``; a k x k ``D^-1`` entry by entry), the locals named ``{pre}S_b_i``,
+        ``{pre}c_b``, ...; the order in which both the loads and the stores are written."""
+        k = self.k(b, m)
+        pairs = []
         if kin:
-            for i in range(k):
-                e(f"{I}{self.row('RV', 'S', **loc, st=st, x=i)} = {S[i]}")
-            e(f"{I}{self.row('RV', 'c', **loc, st=st)} = c_{b}")
+            pairs += [(self.row("RV", "S", **loc, st=st, x=i), f"{pre}S_{b}_{i}") for i in range(k)]
+            pairs.append((self.row("RV", "c", **loc, st=st), f"{pre}c_{b}"))
         if art:
             for i in range(k):
-                e(f"{I}{self.row('RV', 'U', **loc, st=st, x=i)} = U_{b}_{i}")
-                e(f"{I}{self.row('RF', 'u', **loc, st=st, x=i)} = u_{b}_{i}")
+                pairs.append((self.row("RV", "U", **loc, st=st, x=i), f"{pre}U_{b}_{i}"))
+                pairs.append((self.row("RF", "u", **loc, st=st, x=i), f"{pre}u_{b}_{i}"))
             if k == 1:
-                e(f"{I}{self.row('RF', 'Dinv', **loc, st=st, x=0)} = Dinv_{b}")
+                pairs.append((self.row("RF", "Dinv", **loc, st=st, x=0), f"{pre}Dinv_{b}"))
             else:
-                for r in range(k):
-                    for c in range(k):
-                        e(f"{I}{self.row('RF', 'Dinv', **loc, st=st, x=r * k + c)} = Dinv_{b}[{r}, {c}]")
+                pairs += [(self.row("RF", "Dinv", **loc, st=st, x=r * k + c), f"{pre}Dinv_{b}[{r}, {c}]")
+                          for r in range(k) for c in range(k)]  # fmt: skip
+        return pairs
+
+    def load_joint_rows(self, I: str, m, b: int, st: str, loc: dict, *, pre: str, kin: bool, art: bool) -> list[str]:
+        """Load :meth:`joint_rows` into their locals (a k x k ``D^-1`` as one matrix); returns the S names."""
+        k = self.k(b, m)
+        entries = []
+        for row, name in self.joint_rows(m, b, st, loc, pre=pre, kin=kin, art=art):
+            if name.endswith("]"):
+                entries.append(row)
+            else:
+                self.emit(f"{I}{name} = {row}")
+        if entries:
+            self.emit(f"{I}{pre}Dinv_{b} = wp.mat{k}{k}({', '.join(entries)})")
+        return [f"{pre}S_{b}_{i}" for i in range(k)]
+
+    def store_joint_rows(self, I: str, m, b: int, st: str, loc: dict, *, kin: bool, art: bool) -> None:
+        """Store :meth:`joint_rows` from their locals (the emitters' names: ``S_b_i``, ``c_b``, ...)."""
+        for row, name in self.joint_rows(m, b, st, loc, pre="", kin=kin, art=art):
+            self.emit(f"{I}{row} = {name}")
 
     def read_root(self, I: str, src: str) -> None:
         """The root's ``q_*``, ``qd_*`` from ``src``: ``"input"`` (the control step's input),
@@ -511,12 +510,12 @@ class _Gen:
                 cb = c.bodies[j]
                 emit_joint_forces(c, e, I, cb, c.act_dof, qv="qn", qdv="qdn")
                 emit_body_articulate(c, e, I, cb, [cb + 1] if j + 1 < len(c.bodies) else [], S[cb])
-                self.store_joint_rows(I, c, cb, st, here[j], S[cb], kin=True, art=True)
+                self.store_joint_rows(I, c, cb, st, here[j], kin=True, art=True)
             e(f"{I}{self.row('RM', 'Ia', **here[0], st=st)} = Ia_{_B0}")
             e(f"{I}{self.row('RV', 'pa', **here[0], st=st)} = pa_{_B0}")
         else:
             for j, cb in enumerate(c.bodies):
-                self.store_joint_rows(I, c, cb, st, here[j], S[cb], kin=True, art=False)
+                self.store_joint_rows(I, c, cb, st, here[j], kin=True, art=False)
                 e(f"{I}{self.row('RM', 'I', **here[j], st=st)} = I_{cb}")
                 e(f"{I}{self.row('RV', 'p', **here[j], st=st)} = p_{cb}")
             last = c.bodies[-1]
@@ -563,12 +562,12 @@ class _Gen:
         for g in reversed(inner):  # child segments come after their parents
             for b in reversed(plan.segments[g]):
                 loc = {"b": b}
-                S = self.load_joint_rows(I4, m, b, "t", loc, pre="", S=True, U=False)
+                S = self.load_joint_rows(I4, m, b, "t", loc, pre="", kin=True, art=False)
                 e(f"{I4}I_{b} = {self.row('RM', 'I', b, 't')}")
                 e(f"{I4}p_{b} = {self.row('RV', 'p', b, 't')}")
                 emit_joint_forces(m, e, I4, b, self.act_dof)
                 emit_body_articulate(m, e, I4, b, kids(b), S)
-                self.store_joint_rows(I4, m, b, "t", loc, S, kin=False, art=True)
+                self.store_joint_rows(I4, m, b, "t", loc, kin=False, art=True)
         if m.floating:
             emit_body_articulate(m, e, I4, 0, kids(0), ())
             arm0 = [lit_f(m.armature[i]) for i in range(6)]
@@ -607,7 +606,7 @@ class _Gen:
             self.read_canon(I8, c, "start", qv="q", qdv="qd")
             e(f"{I8}acc_{_P} = {self.row('RV', 'acc', P, 't')}")
             for j, cb in enumerate(c.bodies):
-                S = self.load_joint_rows(I8, c, cb, "t", {"b": level, "j": j, "idx": "i"}, pre="o", S=True, U=True)
+                S = self.load_joint_rows(I8, c, cb, "t", {"b": level, "j": j, "idx": "i"}, pre="o", kin=True, art=True)
                 emit_body_accel(c, e, I8, cb, S, pre="o")
             if not plan.leaf[g]:
                 j = len(c.bodies) - 1
