@@ -13,6 +13,7 @@ import functools
 
 import pytest
 import torch
+import warp as wp
 from fd_helpers import assert_same_gradients, assert_same_states, make_test_env, solver_pair
 
 from torchrl_shac.envs.fused import FusedArticulatedSim
@@ -72,8 +73,6 @@ def test_contact_wrenches_equal_the_fused_solvers():
     q, qd = (td["state", k].contiguous().reshape(-1) for k in ("joint_q", "joint_qd"))
     q[2::env.sim.coords_per_world] -= 0.3  # root height: every world pressed into the ground
     params = {k: td["params", k] for k in env.param_keys}
-    import warp as wp
-
     wparams = {k: wp.from_torch(v.contiguous().reshape(-1)) for k, v in params.items()}
     fused, levels = solver_pair(env, (FusedArticulatedSim, FusedLevelSim), env.sim.substeps)
     fa, fb = (wp.to_torch(s.contact_wrenches(wp.from_torch(q), wp.from_torch(qd), wparams)) for s in (fused, levels))

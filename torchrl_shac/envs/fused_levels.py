@@ -722,6 +722,7 @@ class FusedLevelSim(ArticulationSolver):
         self._module = kernel_module(self.source, cpu=dev.is_cpu, block_dim=bd)
         mod, nl = self._module, len(self.plan.levels)
         self._first = [getattr(mod, f"first_level_{k}_kernel") for k in range(1, nl + 1)]
+        self._counts = [len(level) for level in self.plan.levels]  # threads per world of each level's launches
         self._down = [getattr(mod, f"down_level_{k}_kernel") for k in range(1, nl + 1)]
         self._root = mod.root_kernel
         self._sets: tuple[wp.array, ...] | None = None
@@ -736,7 +737,7 @@ class FusedLevelSim(ArticulationSolver):
         """``RX, RV, RM, RF`` with ``sets`` sets each (``[set, slot, segment of its level, world]``),
         uninitialised (every entry a launch reads is written first), with zeroed gradients."""
         n, c = self.num_envs, self.slot_counts
-        most = max(len(level) for level in self.plan.levels)
+        most = max(self._counts)
         shapes = [(wp.transform, (sets, c["RX"], most, n), 7), (wp.spatial_vector, (sets, c["RV"], most, n), 6),
                   (wp.spatial_matrix, (sets, c["RM"], most, n), 36), (wp.float32, (sets, c["RF"], most, n), 1)]
         return typed_arrays(shapes, self.device, world_major=False, zero_data=False)
@@ -764,8 +765,7 @@ class FusedLevelSim(ArticulationSolver):
         n, dev = self.num_envs, self.device
         bd = self.block_dim or self.DEFAULT_BLOCK_DIM
         ps = [params[k] for k in ("action_strength", "contact_ke", "contact_kd", "contact_kf", "contact_mu")]
-        counts = [len(level) for level in self.plan.levels]
-        for kern, cnt, table in zip(self._first, counts, self._tables, strict=True):
+        for kern, cnt, table in zip(self._first, self._counts, self._tables, strict=True):
             wp.launch(kern, dim=(cnt, n), inputs=[joint_q, joint_qd, action, *ps, self.substeps, qb.shape[0],
                                                   self.dt, 0, 0, 0, *rows, *table], device=dev, block_dim=bd)
         state = [joint_q, joint_qd, qb, qdb, joint_q_out, joint_qd_out, action, *ps]
@@ -773,5 +773,5 @@ class FusedLevelSim(ArticulationSolver):
             t, tn = s % nsets, (s + 1) % nsets
             common = [*state, self.substeps, qb.shape[0], self.dt, s, t, tn, *rows]
             wp.launch(self._root, dim=n, inputs=common, device=dev, block_dim=bd)
-            for kern, cnt, table in zip(self._down, counts, self._tables, strict=True):
+            for kern, cnt, table in zip(self._down, self._counts, self._tables, strict=True):
                 wp.launch(kern, dim=(cnt, n), inputs=[*common, *table], device=dev, block_dim=bd)
