@@ -54,23 +54,24 @@ def main(argv: list[str] | None = None) -> None:
     from torchrl_shac.envs import make_env
     from torchrl_shac.envs.fused import kernel_module
 
+    def compile_module(module, **info) -> None:
+        """Compile ``module`` to a cubin in the cache and print a JSON line: ``info``, its name, the seconds."""
+        t0 = time.perf_counter()
+        wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
+        print(json.dumps({**info, "module": module.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
+
     # the table-driven and level-parallel solvers: one module each, for every robot
     # (a module per block size: Warp hashes a launch's block_dim into the module it loads)
     for module in [m for m, on in ((table, args.table), (levels, args.levels)) if on]:
         default = levels.LevelArticulatedSim.DEFAULT_BLOCK_DIM if module is levels else 256
         for block_dim in args.block_dims:
             wp.set_module_options({"block_dim": block_dim or default}, module=module)
-            t0 = time.perf_counter()
-            wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
-            print(json.dumps({"module": module.__name__, "block_dim": block_dim or default,
-                              "compile_s": time.perf_counter() - t0}), flush=True)
+            compile_module(module, block_dim=block_dim or default)
 
     if args.envs:  # the locomotion envs' own kernels (observation, start state), one module for every robot
         import torchrl_shac.envs.locomotion as locomotion
 
-        t0 = time.perf_counter()
-        wp.compile_aot_module(locomotion, arch=args.arch, use_ptx=False, module_dir=None)
-        print(json.dumps({"module": locomotion.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
+        compile_module(locomotion)
 
     if args.fused_levels:  # a module per robot (and block size), like the fused kernels
         from torchrl_shac.envs.fused_levels import FusedLevelSim
@@ -80,11 +81,8 @@ def main(argv: list[str] | None = None) -> None:
             env = make_env(name, num_envs=1, seed=0, solver="fused_levels", solver_options={"shared_code": shared})
             for block_dim in args.block_dims:
                 bd = block_dim or FusedLevelSim.DEFAULT_BLOCK_DIM
-                module = kernel_module(env.sim.source, cpu=False, block_dim=bd)
-                t0 = time.perf_counter()
-                wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
-                print(json.dumps({"env": name, "solver": "fused_levels", "shared_code": shared, "block_dim": bd,
-                                  "module": module.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
+                compile_module(kernel_module(env.sim.source, cpu=False, block_dim=bd), env=name, solver="fused_levels",
+                               shared_code=shared, block_dim=bd)
 
     for name in [] if args.no_fused else args.envs:
         env = make_env(name, num_envs=1, seed=0, solver="fused")
@@ -93,10 +91,7 @@ def main(argv: list[str] | None = None) -> None:
             for fast_math in fast:
                 # the source the env built, compiled for CUDA
                 module = kernel_module(env.sim.source, cpu=False, block_dim=block_dim or None, fast_math=fast_math)
-                t0 = time.perf_counter()
-                wp.compile_aot_module(module, arch=args.arch, use_ptx=False, module_dir=None)
-                print(json.dumps({"env": name, "block_dim": block_dim or 256, "fast_math": fast_math,
-                                  "module": module.__name__, "compile_s": time.perf_counter() - t0}), flush=True)
+                compile_module(module, env=name, block_dim=block_dim or 256, fast_math=fast_math)
 
 
 if __name__ == "__main__":
