@@ -545,8 +545,9 @@ class _Gen:
         e(f"{I4}w = wp.tid()")
         self.params(I4)
         inner = [g for g in range(len(plan.segments)) if not plan.leaf[g]]
-        self.act_real(I4, [0, *(b for g in inner for b in plan.segments[g])])
-        self.read_real(I4, [0, *(b for g in inner for b in plan.segments[g])], "start")
+        bodies = [0, *(b for g in inner for b in plan.segments[g])]  # the root's and the up passes'
+        self.act_real(I4, bodies)
+        self.read_real(I4, bodies, "start")
         S0 = self.root_pose(I4)
         emit_body_dynamics(m, e, I4, 0, dynamics=True)
 
