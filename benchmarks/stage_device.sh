@@ -21,8 +21,10 @@
 #   export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=$PWD/.warp-cache PYTHONUNBUFFERED=1
 # .warp-cache goes with the call of the smallest part if it fits there, else in a call of its own after
 # the last part (the tracked tree grows over the sessions: session 15's no longer fitted beside p1 and the cache).
-# To send fewer calls, `bash benchmarks/slim_tree.sh hide` first (docs/data out of the index, restored by
-# `slim_tree.sh restore` before any commit): the ~6 MB tree then takes two parts per call.
+# To send fewer calls, `bash benchmarks/slim_tree.sh hide` before the device calls (docs/data out of the
+# index; `slim_tree.sh restore` before any commit): the ~6 MB tree then takes two parts per call. The parts
+# are sized to the tree as it is when this script runs: stage with the full tree, so that they also fit
+# after `restore`.
 # Anything a later session needs (checkpoints to resume, policies to evaluate) must come back through
 # $OUT and be committed: see docs/benchmarks.md, *Owed measurements*.
 set -euo pipefail
