@@ -22,6 +22,7 @@ n=$(ls -d "$d"/p* 2>/dev/null | wc -l)
 [ "$n" -ge 2 ] && [ -f "$d/p$n/install.sh" ] || { echo "run benchmarks/stage_device.sh first" >&2; exit 1; }
 [ -d .warp-cache ] || { echo "no .warp-cache: run benchmarks/stage_device.sh (KEEP_CACHE=1 keeps one)" >&2; exit 1; }
 tree=$(git ls-files -z | du -cb --files0-from=- | tail -1 | cut -f1)
+find .warp-cache -name "*.cu" -delete  # Warp loads a cached module from its .cubin and .meta alone
 cache=$(du -sb .warp-cache | cut -f1)
 whl=$(basename "$(ls "$d"/p1/warp_lang-*.whl.part.*)" | sed 's/\.part\..*//')
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
@@ -48,7 +49,6 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --tar
 python3 -c "import sys; sys.path.insert(0, '/tmp/site'); import warp, newton, torchrl, tensordict; print('staged:', warp.__version__, newton.__version__, torchrl.__version__, tensordict.__version__)"
 EOF
 chmod +x "$d/x2/install_xz.sh"
-find .warp-cache -name "*.cu" -delete
 x2=$(( $(du -sb "$d/x2" | cut -f1) + cache + tree ))
 echo "archive $(du -b "$tmp/warp.tar.xz" | cut -f1) B; call 1 carries $((tree + first)) B, call 2 $x2 B (cap $cap)"
 [ "$x2" -le "$cap" ] || { echo "call 2 is too large: slim the tree (slim_tree.sh hide) or the cache" >&2; exit 1; }

@@ -14,7 +14,7 @@ ex=.git/info/exclude paths=(docs/data docs/figures)
 hidden() { grep -qxF "/${paths[0]}/" "$ex" 2>/dev/null; }
 case "${1:?usage: slim_tree.sh hide|restore|status}" in
   hide)
-    hidden && { echo "docs/data is already hidden: run 'restore' first" >&2; exit 1; }
+    hidden && { echo "${paths[*]} are already hidden: run 'restore' first" >&2; exit 1; }
     git diff --quiet HEAD -- "${paths[@]}" || { echo "${paths[*]} have uncommitted changes: commit them first" >&2; exit 1; }
     for p in "${paths[@]}"; do git rm --cached -r -q "$p" && echo "/$p/" >> "$ex"; done
     echo "hidden; tracked tree now $(git ls-files -z | du -cb --files0-from=- | tail -1 | cut -f1) bytes" ;;

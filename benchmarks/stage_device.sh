@@ -21,8 +21,8 @@
 #   export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=$PWD/.warp-cache PYTHONUNBUFFERED=1
 # .warp-cache goes with the call of the smallest part if it fits there, else in a call of its own after
 # the last part (the tracked tree grows over the sessions: session 15's no longer fitted beside p1 and the cache).
-# To send fewer calls, `bash benchmarks/slim_tree.sh hide` before the device calls (docs/data out of the
-# index; `slim_tree.sh restore` before any commit): the ~1.5 MB tree then takes two parts per call. The parts
+# To send fewer calls, `bash benchmarks/slim_tree.sh hide` before the device calls (docs/data and docs/figures
+# out of the index; `slim_tree.sh restore` before any commit): the ~1.5 MB tree then takes two parts per call. The parts
 # are sized to the tree as it is when this script runs: stage with the full tree, so that they also fit
 # after `restore`. Fewer still: `bash benchmarks/pack_device.sh` after `hide` repacks the wheel as xz, so
 # that everything, the cache included, travels in two calls (.device-wheels/x1, x2; see its header).
