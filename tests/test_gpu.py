@@ -73,12 +73,17 @@ def test_block_dim_does_not_change_the_results(name, block_dim):
 
 def test_levels_block_dim_does_not_change_the_results():
     # the level solver's default 8 threads per block against Warp's 256: a thread's work is the same,
-    # only the grouping of a launch's threads into blocks changes, so the results are bit-identical
+    # only the grouping of a launch's threads into blocks changes, so the forward pass is bit-identical.
+    # The gradient is not: in Warp's adjoint every read of a row shared between threads (a parent's
+    # motion read by each child segment) is an atomic add into the row's adjoint, whose order follows
+    # the thread schedule, so the two agree to float32 rounding (H100, session 27: 1.5e-8 of 0.18)
     start = make_env("ant", num_envs=4, device="cpu", seed=0).reset()
     runs = [_reward_and_action_gradient(make_env("ant", num_envs=4, device="cuda:0", seed=0, solver="levels",
                                                  solver_options=options), start)
             for options in ({}, {"block_dim": 256})]  # fmt: skip
-    assert torch.equal(runs[0][0], runs[1][0]) and torch.equal(runs[0][1], runs[1][1])
+    assert torch.equal(runs[0][0], runs[1][0])
+    g, g_256 = runs[0][1], runs[1][1]
+    torch.testing.assert_close(g_256, g, rtol=1e-5, atol=1e-6 * g.abs().max().item())
 
 
 @pytest.mark.parametrize("name", ["ant", "humanoid"])
