@@ -125,18 +125,18 @@ def test_cuda_trainer_epoch(tmp_path):
     assert summary["epochs"] == 2 and summary["device"] == "cuda:0"
 
 
-def test_cuda_trainer_runs_the_ant_on_the_level_solver(tmp_path):
-    """With the window replayed from a CUDA graph, the Ant trains and evaluates on the level solver
-    (``GRAPH_WINDOW_SOLVERS``), and the summary says so."""
+def test_cuda_trainer_runs_the_ant_on_the_generated_level_kernels(tmp_path):
+    """With the window replayed from a CUDA graph, the Ant trains and evaluates on the generated level
+    kernels (``GRAPH_WINDOW_SOLVERS``), and the summary says so."""
     from torchrl_shac.trainers import SHACConfig, SHACTrainer
 
     cfg = SHACConfig.for_env("ant", num_envs=8, horizon=4, epochs=3, eval_envs=2, critic_minibatches=2,
                              device="cuda:0", logger="none", progress_bar=False, out_dir=str(tmp_path),
                              eval_interval=0, env_kwargs={"episode_length": 16})
     trainer = SHACTrainer(cfg)
-    assert trainer.env.base_env.solver == "levels" and trainer.eval_env.base_env.solver == "levels"
+    assert trainer.env.base_env.solver == "fused_levels" and trainer.eval_env.base_env.solver == "fused_levels"
     summary = trainer.train()
-    assert summary["solver"] == "levels" and summary["epochs"] == 3
+    assert summary["solver"] == "fused_levels" and summary["epochs"] == 3
     assert trainer.window._graph is not None, trainer.window.capture_error
 
 

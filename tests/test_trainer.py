@@ -582,7 +582,7 @@ def test_bptt_example_takes_the_horizon_of_the_env_on_the_command_line():
     assert mod.episode_horizon(["--env-kwargs", '{"episode_length": 0}']) == {}, "reported as episode_length"
 
 
-def test_a_graph_window_picks_the_level_solver_for_ant_and_humanoid():
+def test_a_graph_window_picks_the_generated_level_kernels_for_ant_and_humanoid():
     """On CUDA with the window replayed from a graph, the trainer asks for ``GRAPH_WINDOW_SOLVERS``'
     solver unless ``env_kwargs`` names one; eagerly (CPU, no window graph, torchrun) it asks for none."""
     from types import SimpleNamespace
@@ -593,8 +593,9 @@ def test_a_graph_window_picks_the_level_solver_for_ant_and_humanoid():
         trainer._replays_window = lambda: SHACTrainer._replays_window(trainer)
         return SHACTrainer._env_kwargs(trainer)
 
-    assert env_kwargs("ant") == {"solver": "levels"}
-    assert env_kwargs("humanoid", env_kwargs={"episode_length": 100}) == {"episode_length": 100, "solver": "levels"}
+    assert env_kwargs("ant") == {"solver": "fused_levels"}
+    assert env_kwargs("humanoid", env_kwargs={"episode_length": 100}) == {"episode_length": 100,
+                                                                          "solver": "fused_levels"}
     assert env_kwargs("ant", env_kwargs={"solver": "fused"}) == {"solver": "fused"}
     assert env_kwargs("ant", window_cuda_graph=False) == {}
     assert env_kwargs("ant", device="cpu") == {}

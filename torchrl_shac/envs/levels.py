@@ -18,7 +18,9 @@ small (8 threads by default, one partly filled warp per multiprocessor). **Measu
 with a thread per segment** (34 launches per Ant control step, 147 per Humanoid one), it is the
 fastest solver for SHAC with the window graph: Ant epochs 0.107 s against the fused solver's
 0.127 s, Humanoid 0.600 s against 0.703 s (a thread per body, ``segments=False``: Ant 0.123 s;
-docs/solvers.md, *The level-parallel solver*). So the SHAC trainer picks it for both on CUDA
+docs/solvers.md, *The level-parallel solver*). Its launches with the fused solver's generated code
+in each thread (:mod:`torchrl_shac.envs.fused_levels`) are faster still (session 27: Ant 0.0765 s,
+Humanoid 0.497 s), so that is what the SHAC trainer picks on CUDA
 (``torchrl_shac.trainers.GRAPH_WINDOW_SOLVERS``); the envs' CUDA default stays the fused solver,
 which is faster eagerly.
 

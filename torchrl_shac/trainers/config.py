@@ -127,7 +127,8 @@ class SHACConfig(RunConfig):
     Humanoid, whose step is kernel-bound, gains ~1 %. A window that cannot be captured (an env or
     transform that synchronises with the host) warns and runs eagerly. Ignored on the CPU and under
     torchrun (eager there). ``--window-cuda-graph false`` for the eager window. With it, the Ant and
-    the Humanoid run on the level-parallel solver unless ``env_kwargs`` names a ``solver``
+    the Humanoid run on the generated level kernels (``solver="fused_levels"``) unless ``env_kwargs``
+    names a ``solver``
     (:data:`GRAPH_WINDOW_SOLVERS`; ``summary.json`` records the solver used)."""
     target_critic_alpha: float = 0.2
     """Polyak factor: target <- alpha * target + (1 - alpha) * critic, once per epoch."""
@@ -222,11 +223,13 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
 
 #: The solver :class:`~torchrl_shac.trainers.SHACTrainer` builds these envs with when the actor's
 #: window is replayed from a CUDA graph (a CUDA device, ``window_cuda_graph``, one process) and
-#: ``env_kwargs`` names no ``solver``: the level-parallel solver, whose SHAC epochs were 16 %
-#: (Ant) and 15 % (Humanoid) shorter than the fused solver's, the envs' CUDA default, on an H100
-#: (docs/benchmarks.md, session 22). Eagerly, with ~30x more launches per control step, it is the
-#: slower one, so the envs' own default (PPO, evaluation sweeps, a user's own loop) stays fused.
-GRAPH_WINDOW_SOLVERS: dict[str, str] = {"ant": "levels", "humanoid": "levels"}
+#: ``env_kwargs`` names no ``solver``: the generated level kernels (``"fused_levels"``), whose SHAC
+#: epochs on an H100 were 25 % (Ant, 0.0765 s) and 13 % (Humanoid, 0.497 s) shorter than the
+#: level-parallel solver's (``"levels"``, 0.1016 s and 0.571 s, measured beside them), itself 16 %
+#: and 15 % faster than the fused solver, the envs' CUDA default (docs/benchmarks.md, sessions 22
+#: and 27). Eagerly, with tens to hundreds of launches per control step, both are slower than the
+#: fused solver, so the envs' own default (PPO, evaluation sweeps, a user's own loop) stays fused.
+GRAPH_WINDOW_SOLVERS: dict[str, str] = {"ant": "fused_levels", "humanoid": "fused_levels"}
 
 
 def _parse_value(text: str, default: Any) -> Any:
