@@ -24,7 +24,9 @@ add in Warp's adjoint), on an H100 with the SHAC trainer's window graph (session
 0.0765 s against 0.1016 s, Humanoid 0.497 s against 0.571 s, and 2,000 Ant epochs in 153.5 s
 (docs/benchmarks.md). So the SHAC trainer picks it for both robots when it replays the window from a
 CUDA graph (``torchrl_shac.trainers.GRAPH_WINDOW_SOLVERS``). Eagerly its launches are paid from
-Python, so the envs' CUDA default stays the fused solver. On the CPU it is checked
+Python (not timed; the level solver at 67 launches per Ant control step was 6.4x slower than the
+fused solver there, session 19), so
+the envs' CUDA default stays the fused solver. On the CPU it is checked
 (``tests/test_fused_levels.py``) but slow: 715 Ant env-steps/s forward+backward at 64 worlds against
 the table solver's 5,363 (docs/benchmarks.md, session 23).
 

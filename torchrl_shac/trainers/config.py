@@ -227,8 +227,10 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
 #: epochs on an H100 were 25 % (Ant, 0.0765 s) and 13 % (Humanoid, 0.497 s) shorter than the
 #: level-parallel solver's (``"levels"``, 0.1016 s and 0.571 s, measured beside them), itself 16 %
 #: and 15 % faster than the fused solver, the envs' CUDA default (docs/benchmarks.md, sessions 22
-#: and 27). Eagerly, with tens to hundreds of launches per control step, both are slower than the
-#: fused solver, so the envs' own default (PPO, evaluation sweeps, a user's own loop) stays fused.
+#: and 27). Eagerly their tens to hundreds of launches per control step are paid from Python (the
+#: level solver at 67 launches per Ant control step was 6.4x slower than the fused one there,
+#: session 19; the generated level kernels, at 33, are not timed eagerly), so the envs' own
+#: default (PPO, evaluation sweeps, a user's own loop) stays fused.
 GRAPH_WINDOW_SOLVERS: dict[str, str] = {"ant": "fused_levels", "humanoid": "fused_levels"}
 
 
