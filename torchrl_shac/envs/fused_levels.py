@@ -22,13 +22,12 @@ split of it into per-subtree code paths (session 16) was slower for that reason
 Against the level solver (whose per-body values all go through global rows, each read an atomic
 add in Warp's adjoint), on an H100 with the SHAC trainer's window graph (session 27): Ant epochs
 0.0765 s against 0.1016 s, Humanoid 0.497 s against 0.571 s, and 2,000 Ant epochs in 153.5 s
-(docs/benchmarks.md). So the SHAC trainer picks it for both robots when it replays the window from a
-CUDA graph (``torchrl_shac.trainers.GRAPH_WINDOW_SOLVERS``). Eagerly its launches are paid from
+(docs/benchmarks.md). So the SHAC trainer picks it for both robots when it replays the window from
+a CUDA graph (``torchrl_shac.trainers.GRAPH_WINDOW_SOLVERS``). Eagerly its launches are paid from
 Python (not timed; the level solver at 67 launches per Ant control step was 6.4x slower than the
-fused solver there, session 19), so
-the envs' CUDA default stays the fused solver. On the CPU it is checked
-(``tests/test_fused_levels.py``) but slow: 715 Ant env-steps/s forward+backward at 64 worlds against
-the table solver's 5,363 (docs/benchmarks.md, session 23).
+fused solver there, session 19), so the envs' CUDA default stays the fused solver. On the CPU it
+is checked (``tests/test_fused_levels.py``) but slow: 715 Ant env-steps/s forward+backward at 64
+worlds against the table solver's 5,363 (docs/benchmarks.md, session 23).
 
 **Segments.** Outside the root (a FREE root, like the Ant's and the Humanoid's, or one jointed to
 the world, like the planar robots' x, z, pitch), the bodies are cut into chains whose bodies, but the last,
