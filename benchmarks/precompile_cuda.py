@@ -7,6 +7,7 @@ with ``--envs``, also the locomotion envs' own module (observation and start-sta
     python benchmarks/precompile_cuda.py --levels --envs --cache .warp-cache  # the level solver's one module
     python benchmarks/precompile_cuda.py --levels --envs --block-dims 32 64 0 --cache .warp-cache  # per block size
     python benchmarks/precompile_cuda.py --envs ant humanoid --fused-levels --no-fused --cache .warp-cache
+    python benchmarks/precompile_cuda.py --envs humanoid --fused-levels --down levels leaves --per-segment --no-fused
 
 On a GPU machine, ``export WARP_CACHE_PATH=$PWD/.warp-cache`` then finds the generated modules
 compiled (an sm_90 cubin each) instead of spending minutes in NVRTC on the first step. The module
@@ -17,6 +18,7 @@ so the same code, Warp version and options must be used on both machines.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import time
@@ -37,6 +39,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="with --fused-levels: the envs also compiled with a code path per segment "
                         "(shared_code=False; the Humanoid's took over 30 min of NVRTC on a 2-core CPU, so by "
                         "default only the Ant's, as gpu_suite.sh fused_levels measures it)")
+    p.add_argument("--down", nargs="+", choices=["levels", "leaves"], default=["levels"],
+                   help="with --fused-levels: the down launches (solver_options 'down'; a module each)")
     p.add_argument("--arch", type=int, default=90)
     p.add_argument("--cache", default=".warp-cache", help="Warp kernel cache directory to compile into")
     p.add_argument("--block-dims", nargs="+", type=int, default=[0],
@@ -77,12 +81,13 @@ def main(argv: list[str] | None = None) -> None:
         from torchrl_shac.envs.fused_levels import FusedLevelSim
 
         layouts = [(n, True) for n in args.envs] + [(n, False) for n in args.envs if n in args.per_segment]
-        for name, shared in layouts:
-            env = make_env(name, num_envs=1, seed=0, solver="fused_levels", solver_options={"shared_code": shared})
+        for (name, shared), down in itertools.product(layouts, args.down):
+            env = make_env(name, num_envs=1, seed=0, solver="fused_levels",
+                           solver_options={"shared_code": shared, "down": down})
             for block_dim in args.block_dims:
                 bd = block_dim or FusedLevelSim.DEFAULT_BLOCK_DIM
                 compile_module(kernel_module(env.sim.source, cpu=False, block_dim=bd), env=name, solver="fused_levels",
-                               shared_code=shared, block_dim=bd)
+                               shared_code=shared, down=down, block_dim=bd)
 
     for name in [] if args.no_fused else args.envs:
         env = make_env(name, num_envs=1, seed=0, solver="fused")

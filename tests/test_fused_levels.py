@@ -20,25 +20,29 @@ from torchrl_shac.envs.fused import FusedArticulatedSim
 from torchrl_shac.envs.fused_levels import FusedLevelSim, SegmentPlan
 
 
-@pytest.mark.parametrize("name, implicit, shared_code", [("ant", True, True), ("ant", False, True),
-                                                         ("ant", True, False), ("humanoid", True, True),
-                                                         ("hopper", True, True), ("cheetah", True, True)])
-def test_same_states_as_fused(name, implicit, shared_code):
+@pytest.mark.parametrize("name, implicit, shared_code, down", [
+    ("ant", True, True, "levels"), ("ant", False, True, "levels"), ("ant", True, False, "levels"),
+    ("humanoid", True, True, "levels"), ("hopper", True, True, "levels"), ("cheetah", True, True, "levels"),
+    # one down launch: the legs' threads run the abdomen's down pass too (shared, and a path per segment)
+    ("humanoid", True, True, "leaves"), ("humanoid", True, False, "leaves"),
+])  # fmt: skip
+def test_same_states_as_fused(name, implicit, shared_code, down):
     env = make_test_env(name, num_envs=4)
     td = env.reset()  # stochastic init: feet on or near the ground, random joint angles and rates
     q, qd = td["state", "joint_q"], td["state", "joint_qd"]
     params = {k: td["params", k] for k in env.param_keys}
     actions = torch.rand(6, 4, env.action_dim, generator=torch.Generator().manual_seed(0)) * 2 - 1
-    levels = functools.partial(FusedLevelSim, shared_code=shared_code)
+    levels = functools.partial(FusedLevelSim, shared_code=shared_code, down=down)
     sims = solver_pair(env, (FusedArticulatedSim, levels), env.sim.substeps, implicit)
     assert_same_states(sims, actions, q, qd, params)
 
 
-@pytest.mark.parametrize("name, steps, rtol", [("ant", 3, 1e-4), ("humanoid", 2, 1e-2), ("cheetah", 3, 1e-4)])
-def test_same_gradients_as_fused(name, steps, rtol):
+@pytest.mark.parametrize("name, steps, rtol, down", [("ant", 3, 1e-4, "levels"), ("humanoid", 2, 1e-2, "levels"),
+                                                     ("cheetah", 3, 1e-4, "levels"), ("humanoid", 2, 1e-2, "leaves")])
+def test_same_gradients_as_fused(name, steps, rtol, down):
     """Gradients of a short rollout's return w.r.t. the actions, the initial state and every
     physics parameter (in contact), through the tape of the level kernels' launches."""
-    assert_same_gradients(name, ("fused", "fused_levels"), steps, settle=4, rtol=rtol)
+    assert_same_gradients(name, ("fused", "fused_levels"), steps, settle=4, rtol=rtol, options={"down": down})
 
 
 @pytest.mark.parametrize("name, segments, levels, leaf, groups", [
@@ -58,6 +62,25 @@ def test_segment_plan(name, segments, levels, leaf, groups):
     assert env.sim.groups == groups
     nl = len(levels)
     assert env.sim.launches_per_step == nl + env.sim.substeps * (1 + nl)
+
+
+def test_one_leaf_launch_per_substep():
+    """``down="leaves"``: the Humanoid's substep is the root launch and one launch of its four leaf
+    segments (legs, then arms: two code paths); the Ant's one level gives the level kernels."""
+    env = make_test_env("humanoid", num_envs=1, solver="fused_levels", solver_options={"down": "leaves"})
+    assert env.sim.launches == [[1, 2, 3, 4]] and env.sim.groups == [[(0, 2), (2, 2)]]
+    assert env.sim.launches_per_step == 1 + env.sim.substeps * 2 == 97
+    # the abdomen's new coordinates, inertias and rows come from one thread: the first arm's (thread 2),
+    # whose own work is shorter than a leg's, in a block of its own
+    assert env.sim.owners == {0: 2} and "if i == 2:" in env.sim.source
+    ant = [make_test_env("ant", num_envs=1, solver="fused_levels", solver_options={"down": d})
+           for d in ("levels", "leaves")]  # fmt: skip
+    assert ant[0].sim.source == ant[1].sim.source and ant[1].sim.launches_per_step == 33
+
+
+def test_bad_down_option_names_the_argument():
+    with pytest.raises(ValueError, match="down must be one of"):
+        make_test_env("ant", num_envs=1, solver="fused_levels", solver_options={"down": "leafs"})
 
 
 def test_segment_plan_of_a_chain_and_a_fork():

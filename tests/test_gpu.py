@@ -97,14 +97,17 @@ def test_levels_segments_match_a_thread_per_body(name):
     torch.testing.assert_close(runs[0][1], runs[1][1], rtol=1e-4, atol=1e-5 * runs[1][1].abs().max().item())
 
 
-@pytest.mark.parametrize("solver", ["table", "levels", "fused_levels"])
+@pytest.mark.parametrize("solver", ["table", "levels", "fused_levels", "fused_levels-leaves"])
 @pytest.mark.parametrize("name", ["ant", "humanoid"])
 def test_table_and_levels_solvers_match_the_fused_solver_on_cuda(name, solver):
     # the same model in one table-driven kernel, or a launch per tree level, or the fused solver's code
-    # per segment level (tests/test_table_solver.py, tests/test_levels_solver.py, tests/test_fused_levels.py
-    # on the CPU): on the card too
+    # per segment level, or with one down launch per substep ("-leaves"; tests/test_table_solver.py,
+    # tests/test_levels_solver.py, tests/test_fused_levels.py on the CPU): on the card too
+    solver, _, down = solver.partition("-")
+    kw = {"solver_options": {"down": down}} if down else {}
     start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
-    r_t, g_t = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0, solver=solver), start)
+    r_t, g_t = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0, solver=solver, **kw),
+                                           start)
     r_f, g_f = _reward_and_action_gradient(make_env(name, num_envs=4, device="cuda:0", seed=0), start)
     torch.testing.assert_close(r_t, r_f, rtol=1e-3, atol=1e-3)
     torch.testing.assert_close(g_t, g_f, rtol=2e-2, atol=1e-3 * g_f.abs().max().item() + 1e-5)

@@ -54,6 +54,14 @@ A control step adds one launch per segment level for substep 0's kinematics (``f
 Ant: 2 launches per substep (root, the four legs); Humanoid: 3 (root with the abdomen's up pass,
 abdomen and arms, legs).
 
+**One down launch** (``down="leaves"``): the down launches become one, a thread per *leaf* segment
+that first walks the down pass and the kinematics of the segments above its own (a Humanoid leg's
+thread its abdomen's) in locals, so a substep is 2 launches for any tree. What an inner segment
+passes on once per substep (its new coordinates; its inertias, contacts and rows for the root
+launch) is written by one *owner* thread, chosen so that the longest thread's body steps stay
+fewest; an owner that is not below the segment (a Humanoid arm's thread, for the abdomen) walks
+its chain again in a block of its own. A robot of one level keeps its level kernels.
+
 **Differentiation** as in the level solver: every launch is recorded on the env's ``wp.Tape``;
 while recording each substep has a set of rows of its own (fresh per control step), otherwise two
 sets alternate. Every row entry of a set is written once per control step.
@@ -181,9 +189,11 @@ class _Table:
         return cf, ci
 
 
-#: canonical indices of a shape group's chain: its parent, its first body, its first coordinate,
-#: dof and contact point (names of the generated code; far from the root's 0..6)
-_P, _B0, _Q0 = 100, 101, 1000
+#: canonical indices of the first shape group's chain: its parent (its first body is the next), its
+#: first coordinate, dof and contact point (names of the generated code; far from the real bodies' and
+#: dofs'); group ``n`` of a launch has them times ``n + 1``, so that the locals of two code paths of
+#: one kernel never meet (Warp types a name once per kernel)
+_P, _Q0 = 100, 1000
 
 
 class _Contacts:
@@ -198,12 +208,13 @@ class _Canon:
     differ between the segments as reads of the level's table (:class:`~torchrl_shac.envs.codegen.Code`)
     and the others as values (literals in the code)."""
 
-    def __init__(self, m: RobotModel, segs: dict[int, list[int]], table: _Table) -> None:
+    def __init__(self, m: RobotModel, segs: dict[int, list[int]], table: _Table, group: int = 0) -> None:
         self.table = table
+        self.P, self.B0, self.Q0 = _P * (group + 1), _P * (group + 1) + 1, _Q0 * (group + 1)
         ref = next(iter(segs.values()))
-        self.bodies = [_B0 + j for j in range(len(ref))]
+        self.bodies = [self.B0 + j for j in range(len(ref))]
         self.implicit = m.implicit
-        self.parent = {_B0 + j: (_P if j == 0 else _B0 + j - 1) for j in range(len(ref))}
+        self.parent = {self.B0 + j: (self.P if j == 0 else self.B0 + j - 1) for j in range(len(ref))}
         self.kind, self.q_start, self.qd_start = {}, {}, {}
         attrs = ("axis", "X_p", "X_c_inv", "com", "mass", "inertia", "armature", "damping", "stiffness", "rest_q",
                  "lower", "upper", "limit_ke", "limit_kd")  # fmt: skip
@@ -218,15 +229,15 @@ class _Canon:
         self.q_index = self._int(q0)
         self.d_index = self._int(d0)
         self.a_index = self._int({i: d - m.act_offset for i, d in d0.items()})
-        ci = _Q0
+        ci = self.Q0
         for j, cb in enumerate(self.bodies):
             real = {i: seg[j] for i, seg in segs.items()}
             b = real[next(iter(real))]
             kind, lin, ang = m.kind[b]
             k = lin + ang
             self.kind[cb] = m.kind[b]
-            cq = _Q0 + m.q_start[b] - m.q_start[ref[0]]
-            cd = _Q0 + m.qd_start[b] - m.qd_start[ref[0]]
+            cq = self.Q0 + m.q_start[b] - m.q_start[ref[0]]
+            cd = self.Q0 + m.qd_start[b] - m.qd_start[ref[0]]
             self.q_start[cb], self.qd_start[cb] = cq, cd
             for x in range(k):
                 self.axis[cd + x] = self._const({i: m.axis[m.qd_start[r] + x] for i, r in real.items()}, "vec3")
@@ -284,31 +295,48 @@ class _Canon:
 class _Gen:
     """The generator of one robot's level kernels (:func:`generate_level_kernels_source`)."""
 
-    def __init__(self, m: RobotModel, *, shared_code: bool) -> None:
+    def __init__(self, m: RobotModel, *, shared_code: bool, down: str = "levels") -> None:
         self.m = m
         self.plan = SegmentPlan(m.parent)
+        self.down = down if len(self.plan.levels) > 1 else "levels"  # one level: the same launches
         self.slots = _Slots()
         self.lines: list[str] = []
         self.emit = self.lines.append
         self.act_dof = {m.act_offset + k: f"tau_act_{k}" for k in range(len(m.gear))}
         plan = self.plan
+        # the down launches: a launch per segment level, or one launch of the leaf segments
+        if self.down == "levels":
+            self.launches = [list(segs) for segs in plan.levels]
+            self.keys: list[object] = list(range(1, len(plan.levels) + 1))
+        else:
+            self.launches = [[g for g in range(len(plan.segments)) if plan.leaf[g]]]
+            self.keys = ["leaves"]
         shape = {g: self._shape(g) for g in range(len(plan.segments))}
-        if shared_code:  # a level's segments of one shape side by side (stable: first occurrence first)
-            for segs in plan.levels:
+        if shared_code:  # a launch's segments of one shape side by side (stable: first occurrence first)
+            for segs in self.launches:
                 first: dict[tuple, int] = {}
                 for idx, g in enumerate(segs):
                     first.setdefault(shape[g], idx)
                 segs.sort(key=lambda g: first[shape[g]])
-        self.where: dict[int, tuple[int, int, int]] = {}  # body -> (level, position in segment, thread index)
-        for k, segs in enumerate(plan.levels, start=1):
+        self.where: dict[int, tuple[object, int, int]] = {}  # body -> (row key, position in segment, thread index)
+        for key, segs in zip(self.keys, self.launches, strict=True):
             for idx, g in enumerate(segs):
                 for j, b in enumerate(plan.segments[g]):
-                    self.where[b] = (k, j, idx)
+                    self.where[b] = (key, j, idx)
+        # with one leaf launch: an inner segment's rows at (its level, position, its index among the
+        # level's inner segments), written by its owner thread
+        self.owner: dict[int, int] = {}
+        if self.down == "leaves":
+            for k, segs in enumerate(plan.levels, start=1):
+                for idx, g in enumerate([g for g in segs if not plan.leaf[g]]):
+                    for j, b in enumerate(plan.segments[g]):
+                        self.where[b] = (k, j, idx)
+            self._choose_owners()
         self.where[0] = (0, 0, 0)
-        # per level: its shape groups as (first thread, thread count, canonical chain), and its table
-        self.tables = [_Table(len(segs)) for segs in plan.levels]
+        # per launch: its shape groups as (first thread, thread count, canonical chain, segment), and its table
+        self.tables = [_Table(len(segs)) for segs in self.launches]
         self.groups: list[list[tuple[int, int, _Canon, int]]] = []
-        for k, segs in enumerate(plan.levels):
+        for k, segs in enumerate(self.launches):
             runs: list[list[int]] = []
             for idx, g in enumerate(segs):
                 if shared_code and runs and shape[segs[runs[-1][0]]] == shape[g]:
@@ -316,10 +344,109 @@ class _Gen:
                 else:
                     runs.append([idx])
             groups = []
-            for run in runs:
-                canon = _Canon(m, {idx: plan.segments[segs[idx]] for idx in run}, self.tables[k])
+            for n, run in enumerate(runs):
+                canon = _Canon(m, {idx: plan.segments[segs[idx]] for idx in run}, self.tables[k], group=n)
                 groups.append((run[0], len(run), canon, segs[run[0]]))
             self.groups.append(groups)
+
+    def _work(self, bodies: Sequence[int], *, down: bool, kin: bool, dyn: bool, up: bool) -> float:
+        """A rough count of a thread's body steps (a contact point half a step): what the owners are
+        balanced on."""
+        steps = sum(down + kin + up + dyn * (1 + 0.5 * len(self.m.contacts_of(b))) for b in bodies)
+        return float(steps)
+
+    def _choose_owners(self) -> None:
+        """Per inner segment (top first), the thread of the leaf launch that computes its inertias,
+        contacts and rows and writes its new coordinates: the one whose work ends first with it. A
+        thread below it walks its down pass and kinematics anyway; another thread (a Humanoid's arm
+        for its abdomen) walks them too, in a block of its own."""
+        plan, segs = self.plan, self.launches[0]
+        anc = [self.ancestors(g) for g in segs]
+        work = [self._work(plan.segments[g], down=True, kin=True, dyn=True, up=True)
+                + sum(self._work(plan.segments[a], down=True, kin=True, dyn=False, up=False) for a in anc[i])
+                for i, g in enumerate(segs)]  # fmt: skip
+        inner = [g for level in plan.levels for g in level if not plan.leaf[g]]
+        for a in inner:
+            extra = [self._owner_work(a, anc[i]) for i in range(len(segs))]
+            best = min(range(len(segs)), key=lambda i: (work[i] + extra[i], i))
+            work[best] += extra[best]
+            self.owner[a] = best
+
+    def _owner_work(self, a: int, above: Sequence[int]) -> float:
+        """What owning inner segment ``a`` adds to a thread below the segments ``above``: ``a``'s
+        inertias and contacts, and the down pass and kinematics of its chain that the thread does
+        not walk already."""
+        chain = [x for x in [*self.ancestors(a), a] if x not in above]
+        return sum(self._work(self.plan.segments[x], down=x not in above, kin=x not in above, dyn=x == a, up=False)
+                   for x in chain)  # fmt: skip
+
+    def foreign(self, g: int, lo: int, count: int) -> list[int]:
+        """The inner segments that a thread of code path ``lo .. lo + count - 1`` (segment ``g``'s
+        shape group) owns but is not below."""
+        return [a for a, idx in self.owner.items() if lo <= idx < lo + count and a not in self.ancestors(g)]
+
+    def owned_block(self, I: str, a: int, lo: int, count: int, *, first: bool) -> None:
+        """Inner segment ``a``'s work in the thread that owns it but is not below it: its chain's
+        down pass and Euler update (``first``: not), then its kinematics, inertias, contacts and rows
+        in the next set (``first``: from the control step's input, in set ``t``)."""
+        m, e, plan = self.m, self.emit, self.plan
+        J = self.owned(I, a, lo, count)
+        chain = [b for x in [*self.ancestors(a), a] for b in plan.segments[x]]
+        if first:
+            self.read_root(J, "input")
+            self.read_real(J, chain, "input", qv="qn", qdv="qdn")
+            self.inner_frames(J, a, chain, "t")
+            return
+        self.read_real(J, chain, "start")
+        e(f"{J}acc_0 = {self.row('RV', 'acc', 0, 't')}")
+        for b in chain:
+            S = self.load_joint_rows(J, m, b, "t", {"b": b}, pre="o", kin=True, art=True)
+            emit_body_accel(m, e, J, b, S, pre="o")
+        for b in chain:
+            emit_body_update(m, e, J, b)
+        e(f"{J}if s < num_substeps - 1:")
+        self.write_inner(J + I4, a, "buf")
+        self.read_root(J + I4, "next")
+        self.inner_frames(J + I4, a, chain, "tn")
+        e(f"{J}else:")
+        self.write_inner(J + I4, a, "out")
+
+    def inner_frames(self, I: str, a: int, chain: Sequence[int], st: str) -> None:
+        """The root's pose and the kinematics of ``chain`` (bodies from the root down to inner segment
+        ``a``'s last), then ``a``'s inertias, contacts and rows in set ``st``."""
+        m, e = self.m, self.emit
+        self.root_pose(I)
+        for b in chain:
+            emit_body_kinematics(m, e, I, b, qv="qn", qdv="qdn")
+        self.inner_rows(I, a, st)
+
+    def inner_rows(self, I: str, a: int, st: str) -> None:
+        """Inner segment ``a``'s inertias, contacts and the rows of the root launch's up pass in set ``st``."""
+        m, e = self.m, self.emit
+        for b in self.plan.segments[a]:
+            emit_body_dynamics(m, e, I, b, dynamics=True)
+            self.store_joint_rows(I, m, b, st, {"b": b}, kin=True, art=False)
+            e(f"{I}{self.row('RM', 'I', b, st)} = I_{b}")
+            e(f"{I}{self.row('RV', 'p', b, st)} = p_{b}")
+
+    def write_inner(self, I: str, a: int, dest: str) -> None:
+        """Inner segment ``a``'s new coordinates and rates into the substep buffer or the output."""
+        m = self.m
+        for b in self.plan.segments[a]:
+            for x in range(self.k(b)):
+                cq, cd = m.q_start[b] + x, m.qd_start[b] + x
+                for v, name, idx, width in (("q", f"qn_{cq}", cq, "NQ"), ("qd", f"qdn_{cd}", cd, "ND")):
+                    target = f"{v}_buf[so, w * {width} + {idx}]" if dest == "buf" else f"{v}_out[w * {width} + {idx}]"
+                    self.emit(f"{I}{target} = {name}")
+
+    def ancestors(self, g: int) -> list[int]:
+        """The segments above segment ``g``, top first."""
+        plan, out = self.plan, []
+        p = self.m.parent[plan.segments[g][0]]
+        while p > 0:
+            out.insert(0, plan.seg_of[p])
+            p = self.m.parent[plan.segments[plan.seg_of[p]][0]]
+        return out
 
     def _shape(self, g: int) -> tuple:
         """What the segments of a shape group share: leafness, parent, and per position the joint,
@@ -392,24 +519,24 @@ class _Gen:
         ``"start"`` (the state substep ``s`` starts from) or ``"next"`` (what substep ``s`` wrote)."""
         self.read_real(I, [0], src)
 
-    def read_real(self, I: str, bodies: Sequence[int], src: str) -> None:
+    def read_real(self, I: str, bodies: Sequence[int], src: str, *, qv: str = "q", qdv: str = "qd") -> None:
         m = self.m
         for b in bodies:
             kind, lin, ang = m.kind[b]
             nq = 7 if kind == "free" else lin + ang
             nd = 6 if kind == "free" else lin + ang
             for i in range(nq):
-                self.emit(f"{I}q_{m.q_start[b] + i} = {self._state('q', src, str(m.q_start[b] + i))}")
+                self.emit(f"{I}{qv}_{m.q_start[b] + i} = {self._state('q', src, str(m.q_start[b] + i))}")
             for i in range(nd):
-                self.emit(f"{I}qd_{m.qd_start[b] + i} = {self._state('qd', src, str(m.qd_start[b] + i))}")
+                self.emit(f"{I}{qdv}_{m.qd_start[b] + i} = {self._state('qd', src, str(m.qd_start[b] + i))}")
 
     def read_canon(self, I: str, c: _Canon, src: str, *, qv: str, qdv: str) -> None:
         """A group's coordinates and rates (canonical names ``{qv}_*``, ``{qdv}_*``) from ``src``."""
         for cb in c.bodies:
             for x in range(self.k(cb, c)):
                 cq, cd = c.q_start[cb] + x, c.qd_start[cb] + x
-                self.emit(f"{I}{qv}_{cq} = {self._state('q', src, f'{c.q_index} + {cq - _Q0}')}")
-                self.emit(f"{I}{qdv}_{cd} = {self._state('qd', src, f'{c.d_index} + {cd - _Q0}')}")
+                self.emit(f"{I}{qv}_{cq} = {self._state('q', src, f'{c.q_index} + {cq - c.Q0}')}")
+                self.emit(f"{I}{qdv}_{cd} = {self._state('qd', src, f'{c.d_index} + {cd - c.Q0}')}")
 
     @staticmethod
     def _state(x: str, src: str, index: str) -> str:
@@ -426,10 +553,29 @@ class _Gen:
         for cb in c.bodies:
             for x in range(self.k(cb, c)):
                 cq, cd = c.q_start[cb] + x, c.qd_start[cb] + x
-                for v, name, cidx, width in (("q", f"qn_{cq}", f"{c.q_index} + {cq - _Q0}", "NQ"),
-                                             ("qd", f"qdn_{cd}", f"{c.d_index} + {cd - _Q0}", "ND")):  # fmt: skip
+                for v, name, cidx, width in (("q", f"qn_{cq}", f"{c.q_index} + {cq - c.Q0}", "NQ"),
+                                             ("qd", f"qdn_{cd}", f"{c.d_index} + {cd - c.Q0}", "ND")):  # fmt: skip
                     target = f"{v}_buf[so, w * {width} + {cidx}]" if dest == "buf" else f"{v}_out[w * {width} + {cidx}]"
                     self.emit(f"{I}{target} = {name}")
+
+    def owned(self, I: str, a: int, lo: int, count: int) -> str | None:
+        """The indentation of inner segment ``a``'s owner's code in the code path of threads
+        ``lo .. lo + count - 1`` (a branch on ``i`` if the path has other threads), or ``None``
+        if its owner runs another path."""
+        idx = self.owner[a]
+        if not lo <= idx < lo + count:
+            return None
+        if count == 1:
+            return I
+        self.emit(f"{I}if i == {idx}:")
+        return I + I4
+
+    def write_owned(self, I: str, anc: Sequence[int], lo: int, count: int, dest: str) -> None:
+        """The new coordinates and rates of the inner segments ``anc`` (above these threads) that they own."""
+        for a in anc:
+            J = self.owned(I, a, lo, count)
+            if J is not None:
+                self.write_inner(J, a, dest)
 
     def act_real(self, I: str, bodies: Sequence[int]) -> None:
         m = self.m
@@ -443,7 +589,7 @@ class _Gen:
 
     def act_canon(self, I: str, c: _Canon) -> None:
         for cd, name in c.act_dof.items():
-            self.emit(f"{I}{name} = action[w * NA + {c.a_index} + {cd - _Q0}] * ({lit_f(c.gear[cd])} * strength)")
+            self.emit(f"{I}{name} = action[w * NA + {c.a_index} + {cd - c.Q0}] * ({lit_f(c.gear[cd])} * strength)")
 
     def header(self, name: str, *, first: bool, table: bool) -> None:
         e = self.emit
@@ -490,22 +636,36 @@ class _Gen:
         return f"if i == {lo}:" if count == 1 else f"if i >= {lo} and i < {lo + count}:"
 
     # a group's kinematics and (leaf) up pass ---------------------------------------------------
-    def frames(self, I: str, level: int, c: _Canon, g: int, st: str) -> None:
+    def frames(self, I: str, level: object, c: _Canon, g: int, st: str, *, lo: int = 0, count: int = 1) -> None:
         """A group's kinematics, inertias and contacts in set ``st`` from ``qn_*``, ``qdn_*`` (its dofs)
         and ``q_*``, ``qd_*`` (the root's); then a leaf group's up pass, else its rows for the root
-        launch's up pass and its children."""
+        launch's up pass and its children. With one leaf launch, first the kinematics of the
+        segments above (their ``qn_*``, ``qdn_*``) and, in their owner's thread, their inertias,
+        contacts and rows."""
         m, e, plan = self.m, self.emit, self.plan
         seg = plan.segments[g]
         P = m.parent[seg[0]]
         self.root_pose(I)
+        anc = self.ancestors(g) if self.down == "leaves" else []
+        for a in anc:
+            for b in plan.segments[a]:
+                emit_body_kinematics(m, e, I, b, qv="qn", qdv="qdn")
+        for a in anc:
+            J = self.owned(I, a, lo, count)
+            if J is not None:
+                self.inner_rows(J, a, st)
         if P == 0:
-            e(f"{I}X_{_P} = X_0")
-            e(f"{I}v_{_P} = v_0")
-            e(f"{I}ab_{_P} = ab_0")
+            e(f"{I}X_{c.P} = X_0")
+            e(f"{I}v_{c.P} = v_0")
+            e(f"{I}ab_{c.P} = ab_0")
+        elif anc:
+            e(f"{I}X_{c.P} = X_{P}")
+            e(f"{I}v_{c.P} = v_{P}")
+            e(f"{I}ab_{c.P} = ab_{P}")
         else:
-            e(f"{I}X_{_P} = {self.row('RX', 'X', P, st)}")
-            e(f"{I}v_{_P} = {self.row('RV', 'v', P, st)}")
-            e(f"{I}ab_{_P} = {self.row('RV', 'ab', P, st)}")
+            e(f"{I}X_{c.P} = {self.row('RX', 'X', P, st)}")
+            e(f"{I}v_{c.P} = {self.row('RV', 'v', P, st)}")
+            e(f"{I}ab_{c.P} = {self.row('RV', 'ab', P, st)}")
         S = {cb: emit_body_kinematics(c, e, I, cb, qv="qn", qdv="qdn") for cb in c.bodies}
         for cb in c.bodies:
             emit_body_dynamics(c, e, I, cb, dynamics=True)
@@ -516,8 +676,8 @@ class _Gen:
                 emit_joint_forces(c, e, I, cb, c.act_dof, qv="qn", qdv="qdn")
                 emit_body_articulate(c, e, I, cb, [cb + 1] if j + 1 < len(c.bodies) else [], S[cb])
                 self.store_joint_rows(I, c, cb, st, here[j], kin=True, art=True)
-            e(f"{I}{self.row('RM', 'Ia', **here[0], st=st)} = Ia_{_B0}")
-            e(f"{I}{self.row('RV', 'pa', **here[0], st=st)} = pa_{_B0}")
+            e(f"{I}{self.row('RM', 'Ia', **here[0], st=st)} = Ia_{c.B0}")
+            e(f"{I}{self.row('RV', 'pa', **here[0], st=st)} = pa_{c.B0}")
         else:
             for j, cb in enumerate(c.bodies):
                 self.store_joint_rows(I, c, cb, st, here[j], kin=True, art=False)
@@ -530,18 +690,28 @@ class _Gen:
             e(f"{I}{self.row('RV', 'ab', **here[j], st=st)} = ab_{last}")
 
     # the kernels ----------------------------------------------------------------------------
-    def first_kernel(self, level: int) -> None:
-        """Substep 0's kinematics (set 0) of the segments of ``level``, from the control step's input."""
-        self.header(f"first_level_{level}_kernel", first=True, table=True)
+    def kernel_name(self, kind: str, launch: int) -> str:
+        """``first`` or ``down`` kernel of down launch ``launch`` (0-based)."""
+        return f"{kind}_level_{self.keys[launch]}_kernel" if self.down == "levels" else f"{kind}_leaves_kernel"
+
+    def first_kernel(self, launch: int) -> None:
+        """Substep 0's kinematics (set 0) of the segments of down launch ``launch``, from the control step's input."""
+        key = self.keys[launch]
+        self.header(self.kernel_name("first", launch), first=True, table=True)
         e, I8 = self.emit, I4 * 2
         e(f"{I4}i, w = wp.tid()")
         self.params(I4)
-        for lo, count, c, g in self.groups[level - 1]:
+        for lo, count, c, g in self.groups[launch]:
             e(f"{I4}{self.branch(lo, count)}")
+            for a in self.foreign(g, lo, count):
+                self.owned_block(I8, a, lo, count, first=True)
             self.act_canon(I8, c)
             self.read_root(I8, "input")
+            if self.down == "leaves":
+                self.read_real(I8, [b for a in self.ancestors(g) for b in self.plan.segments[a]], "input",
+                               qv="qn", qdv="qdn")  # fmt: skip
             self.read_canon(I8, c, "input", qv="qn", qdv="qdn")
-            self.frames(I8, level, c, g, "t")
+            self.frames(I8, key, c, g, "t", lo=lo, count=count)
 
     def root_kernel(self) -> None:
         """Substep ``s`` of the root (set ``t``), the up passes of the segments not ending in a leaf first."""
@@ -597,33 +767,53 @@ class _Gen:
         for i, x in enumerate(outs_qd):
             e(f"{I4}{I4}qd_out[w * ND + {i}] = {x}")
 
-    def down_kernel(self, level: int) -> None:
-        """Substep ``s`` of the segments of ``level`` (set ``t``), then their rows of ``s + 1`` (set ``tn``)."""
+    def down_kernel(self, launch: int) -> None:
+        """Substep ``s`` of the segments of down launch ``launch`` (set ``t``), then their rows of
+        ``s + 1`` (set ``tn``). With one leaf launch, a thread first runs the down pass of the
+        segments above its own (their accelerations and Euler updates, their owner writing their
+        new coordinates)."""
         m, e, plan = self.m, self.emit, self.plan
-        self.header(f"down_level_{level}_kernel", first=False, table=True)
+        level = self.keys[launch]
+        self.header(self.kernel_name("down", launch), first=False, table=True)
         I8, I12 = I4 * 2, I4 * 3
         e(f"{I4}i, w = wp.tid()")
         self.params(I4)
-        for lo, count, c, g in self.groups[level - 1]:
+        for lo, count, c, g in self.groups[launch]:
             seg = plan.segments[g]
             P = m.parent[seg[0]]
+            anc = self.ancestors(g) if self.down == "leaves" else []
+            above = [b for a in anc for b in plan.segments[a]]
             e(f"{I4}{self.branch(lo, count)}")
+            for a in self.foreign(g, lo, count):
+                self.owned_block(I8, a, lo, count, first=False)
             self.act_canon(I8, c)
             self.read_canon(I8, c, "start", qv="q", qdv="qd")
-            e(f"{I8}acc_{_P} = {self.row('RV', 'acc', P, 't')}")
+            if above:
+                self.read_real(I8, above, "start")
+                e(f"{I8}acc_0 = {self.row('RV', 'acc', 0, 't')}")
+                for b in above:
+                    S = self.load_joint_rows(I8, m, b, "t", {"b": b}, pre="o", kin=True, art=True)
+                    emit_body_accel(m, e, I8, b, S, pre="o")
+                e(f"{I8}acc_{c.P} = acc_{P}")
+            else:
+                e(f"{I8}acc_{c.P} = {self.row('RV', 'acc', P, 't')}")
             for j, cb in enumerate(c.bodies):
                 S = self.load_joint_rows(I8, c, cb, "t", {"b": level, "j": j, "idx": "i"}, pre="o", kin=True, art=True)
                 emit_body_accel(c, e, I8, cb, S, pre="o")
             if not plan.leaf[g]:
                 j = len(c.bodies) - 1
                 e(f"{I8}{self.row('RV', 'acc', level, 't', j=j, idx='i')} = acc_{c.bodies[-1]}")
+            for b in above:
+                emit_body_update(m, e, I8, b)
             for cb in c.bodies:
                 emit_body_update(c, e, I8, cb)
             e(f"{I8}if s < num_substeps - 1:")
+            self.write_owned(I12, anc, lo, count, "buf")
             self.write_canon(I12, c, "buf")
             self.read_root(I12, "next")
-            self.frames(I12, level, c, g, "tn")
+            self.frames(I12, level, c, g, "tn", lo=lo, count=count)
             e(f"{I8}else:")
+            self.write_owned(I12, anc, lo, count, "out")
             self.write_canon(I12, c, "out")
 
 
@@ -640,7 +830,13 @@ class LevelKernels:
     tables: list[tuple[np.ndarray, np.ndarray]]
     """Per level, its constant tables ``(CF, CI)`` (a row per segment of the level)."""
     groups: list[list[tuple[int, int]]]
-    """Per level, its code paths as ``(first thread, thread count)``: one per shape group."""
+    """Per down launch, its code paths as ``(first thread, thread count)``: one per shape group."""
+    launches: list[list[int]]
+    """Per down launch, its threads' segments (a launch per level, or the leaf segments)."""
+    down: str
+    """``"levels"`` or ``"leaves"``: the down launches generated (``"levels"`` for a robot of one level)."""
+    owners: dict[int, int]
+    """With one leaf launch: per inner segment, the thread (of the launch) that owns it."""
 
 
 def generate_level_kernels_source(
@@ -650,6 +846,7 @@ def generate_level_kernels_source(
     act_offset: int = 6,
     implicit: bool = True,
     shared_code: bool = True,
+    down: str = "levels",
 ) -> LevelKernels:
     """Warp source of one robot's level kernels (see the module docstring), with its segment plan,
     row slots, constant tables and code paths.
@@ -657,10 +854,11 @@ def generate_level_kernels_source(
     With ``shared_code``, the segments of a level that have the same shape (joints, contact
     points, actuation and leafness per position, and the same parent) run one code path whose
     differing constants are read from the level's tables; otherwise each segment has code of its
-    own with every constant a literal."""
+    own with every constant a literal. ``down="leaves"`` gives one down launch per substep instead of
+    one per level (see :class:`FusedLevelSim`)."""
     m = RobotModel(builder, gear, act_offset)
     m.implicit = bool(implicit)
-    gen = _Gen(m, shared_code=shared_code)
+    gen = _Gen(m, shared_code=shared_code, down=down)
     e = gen.emit
     e("import warp as wp")
     e("from torchrl_shac.envs.fused import (")
@@ -676,14 +874,15 @@ def generate_level_kernels_source(
     e(f"ND = {m.nd}")
     e(f"NA = {len(m.gear)}")
     e(f"NB = {m.nb}")
-    for k in range(1, len(gen.plan.levels) + 1):
+    for k in range(len(gen.launches)):
         gen.first_kernel(k)
     gen.root_kernel()
-    for k in range(1, len(gen.plan.levels) + 1):
+    for k in range(len(gen.launches)):
         gen.down_kernel(k)
     emit_contact_wrench_kernel(m, e)
+    groups = [[(lo, count) for lo, count, _, _ in level] for level in gen.groups]
     return LevelKernels("\n".join(gen.lines) + "\n", gen.plan, gen.slots.counts(), [t.arrays() for t in gen.tables],
-                        [[(lo, count) for lo, count, _, _ in level] for level in gen.groups])
+                        groups, gen.launches, gen.down, dict(gen.owner))
 
 
 class FusedLevelSim(ArticulationSolver):
@@ -702,41 +901,55 @@ class FusedLevelSim(ArticulationSolver):
             constants (joint axes and frames, ...) read from a small table, so that a launch's
             threads share their instructions; ``False``: code of its own per segment, every constant
             a literal (a kernel's code is then as large as its level's share of the fused kernel).
+        down: ``"levels"`` (the default): a down launch per segment level; ``"leaves"``: one down
+            launch per substep, a thread per leaf segment that first runs the down pass and the
+            kinematics of the segments above its own (a Humanoid's leg thread its abdomen's; the
+            first such thread also their inertias, contacts and rows for the root launch), so a
+            substep is two launches for any tree, and a leaf segment under the root (an arm) no
+            longer waits for a deeper level's parent (the abdomen). The same model; for robots of
+            one level (the Ant) the same kernels.
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
-    options: tuple[str, ...] = ("block_dim", "shared_code")
+    options: tuple[str, ...] = ("block_dim", "shared_code", "down")
+    DOWN = ("levels", "leaves")
     name = "fused_levels"
     DEFAULT_BLOCK_DIM = 8
 
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, shared_code: bool = True,
-                 **kwargs) -> None:
+                 down: str = "levels", **kwargs) -> None:
         check_block_dim(block_dim)
         if not isinstance(shared_code, bool):
             raise TypeError(f"shared_code must be True or False, got {shared_code!r}.")
+        if down not in self.DOWN:
+            raise ValueError(f"down must be one of {self.DOWN}, got {down!r}: 'levels' for a down launch per "
+                             f"segment level, 'leaves' for one down launch per substep.")
         super().__init__(template, **kwargs)
         self.block_dim = block_dim
         self.shared_code = shared_code
+        self.down = down
         gen = generate_level_kernels_source(template, gear=kwargs["gear"], act_offset=self.act_offset,
-                                            implicit=self.implicit_contact, shared_code=shared_code)
+                                            implicit=self.implicit_contact, shared_code=shared_code, down=down)
         self.source, self.plan, self.slot_counts, self.groups = gen.source, gen.plan, gen.slot_counts, gen.groups
+        self.launches, self.owners = gen.launches, gen.owners
         tables = gen.tables
         dev = self.device
         self._tables = [(wp.array(cf, dtype=wp.float32, device=dev), wp.array(ci, dtype=wp.int32, device=dev))
                         for cf, ci in tables]  # fmt: skip
         bd = None if dev.is_cpu else (block_dim or self.DEFAULT_BLOCK_DIM)
         self._module = kernel_module(self.source, cpu=dev.is_cpu, block_dim=bd)
-        mod, nl = self._module, len(self.plan.levels)
-        self._first = [getattr(mod, f"first_level_{k}_kernel") for k in range(1, nl + 1)]
-        self._counts = [len(level) for level in self.plan.levels]  # threads per world of each level's launches
-        self._down = [getattr(mod, f"down_level_{k}_kernel") for k in range(1, nl + 1)]
+        mod = self._module
+        names = [f"level_{k}" for k in range(1, len(self.launches) + 1)] if gen.down == "levels" else ["leaves"]
+        self._first = [getattr(mod, f"first_{n}_kernel") for n in names]
+        self._counts = [len(segs) for segs in self.launches]  # threads per world of each down launch
+        self._down = [getattr(mod, f"down_{n}_kernel") for n in names]
         self._root = mod.root_kernel
         self._sets: tuple[wp.array, ...] | None = None
 
     @property
     def launches_per_step(self) -> int:
         """Kernel launches of one control step (forward)."""
-        nl = len(self.plan.levels)
+        nl = len(self.launches)
         return nl + self.substeps * (1 + nl)
 
     def _rows(self, sets: int) -> tuple[wp.array, ...]:
