@@ -73,6 +73,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--solver", choices=["fused", "table", "levels", "fused_levels"], default="fused",
                    help="fused, fused_levels: the env's generated module; table, levels: the table-driven or "
                         "level-parallel module (one for every env; levels at its default 8 threads per block)")
+    p.add_argument("--down", choices=["levels", "leaves"], default="levels",
+                   help="with --solver fused_levels: the down launches (solver_options 'down')")
     p.add_argument("--no-shared-code", action="store_true",
                    help="with --solver fused_levels: a code path per segment (solver_options shared_code=False)")
     p.add_argument("--ptxas", default="ptxas")
@@ -100,7 +102,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             from torchrl_shac.envs.fused_levels import FusedLevelSim
 
             env = make_env(name, num_envs=1, seed=0, solver="fused_levels",
-                           solver_options={"shared_code": not args.no_shared_code})
+                           solver_options={"shared_code": not args.no_shared_code, "down": args.down})
             module = kernel_module(env.sim.source, cpu=False, block_dim=FusedLevelSim.DEFAULT_BLOCK_DIM)
         else:
             env = make_env(name, num_envs=1, seed=0, solver="fused")
@@ -122,6 +124,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             r["sass_bytes"] = sizes.get(r["kernel"])
             r.update(env=name, solver=args.solver, fast_math=args.fast_math, module=module.__name__,
                      shared_code=(not args.no_shared_code) if args.solver == "fused_levels" else None,
+                     down=args.down if args.solver == "fused_levels" else None,
                      nvrtc_s=round(compile_s, 1))
             rows.append(r)
             print(json.dumps(r), flush=True)
