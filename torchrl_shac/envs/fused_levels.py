@@ -389,9 +389,9 @@ class _Gen:
         """Inner segment ``a``'s work in the thread that owns it but is not below it: its chain's
         down pass and Euler update (``first``: not), then its kinematics, inertias, contacts and rows
         in the next set (``first``: from the control step's input, in set ``t``)."""
-        m, e, plan = self.m, self.emit, self.plan
+        m, e = self.m, self.emit
         J = self.owned(I, a, lo, count)
-        chain = [b for x in [*self.ancestors(a), a] for b in plan.segments[x]]
+        chain = self.bodies([*self.ancestors(a), a])
         if first:
             self.read_root(J, "input")
             self.read_real(J, chain, "input", qv="qn", qdv="qdn")
@@ -435,9 +435,12 @@ class _Gen:
         for b in self.plan.segments[a]:
             for x in range(self.k(b)):
                 cq, cd = m.q_start[b] + x, m.qd_start[b] + x
-                for v, name, idx, width in (("q", f"qn_{cq}", cq, "NQ"), ("qd", f"qdn_{cd}", cd, "ND")):
-                    target = f"{v}_buf[so, w * {width} + {idx}]" if dest == "buf" else f"{v}_out[w * {width} + {idx}]"
-                    self.emit(f"{I}{target} = {name}")
+                self.emit(f"{I}{self._target('q', dest, cq)} = qn_{cq}")
+                self.emit(f"{I}{self._target('qd', dest, cd)} = qdn_{cd}")
+
+    def bodies(self, segments: Sequence[int]) -> list[int]:
+        """The bodies of ``segments``, in order."""
+        return [b for x in segments for b in self.plan.segments[x]]
 
     def ancestors(self, g: int) -> list[int]:
         """The segments above segment ``g``, top first."""
@@ -548,15 +551,20 @@ class _Gen:
             return f"read_state({x}_in, {x}_buf, s, si, {idx})"
         return f"{x}_buf[so, {idx}]"
 
+    @staticmethod
+    def _target(x: str, dest: str, index: object) -> str:
+        """Where entry ``index`` of a world's new ``x`` (``"q"`` or ``"qd"``) goes: the substep buffer
+        (``dest="buf"``) or the control step's output (``"out"``)."""
+        width = "NQ" if x == "q" else "ND"
+        return f"{x}_buf[so, w * {width} + {index}]" if dest == "buf" else f"{x}_out[w * {width} + {index}]"
+
     def write_canon(self, I: str, c: _Canon, dest: str) -> None:
         """A group's new coordinates and rates (``qn_*``, ``qdn_*``) into the substep buffer or the output."""
         for cb in c.bodies:
             for x in range(self.k(cb, c)):
                 cq, cd = c.q_start[cb] + x, c.qd_start[cb] + x
-                for v, name, cidx, width in (("q", f"qn_{cq}", f"{c.q_index} + {cq - c.Q0}", "NQ"),
-                                             ("qd", f"qdn_{cd}", f"{c.d_index} + {cd - c.Q0}", "ND")):  # fmt: skip
-                    target = f"{v}_buf[so, w * {width} + {cidx}]" if dest == "buf" else f"{v}_out[w * {width} + {cidx}]"
-                    self.emit(f"{I}{target} = {name}")
+                self.emit(f"{I}{self._target('q', dest, f'{c.q_index} + {cq - c.Q0}')} = qn_{cq}")
+                self.emit(f"{I}{self._target('qd', dest, f'{c.d_index} + {cd - c.Q0}')} = qdn_{cd}")
 
     def owned(self, I: str, a: int, lo: int, count: int) -> str | None:
         """The indentation of inner segment ``a``'s owner's code in the code path of threads
@@ -647,9 +655,8 @@ class _Gen:
         P = m.parent[seg[0]]
         self.root_pose(I)
         anc = self.ancestors(g) if self.down == "leaves" else []
-        for a in anc:
-            for b in plan.segments[a]:
-                emit_body_kinematics(m, e, I, b, qv="qn", qdv="qdn")
+        for b in self.bodies(anc):
+            emit_body_kinematics(m, e, I, b, qv="qn", qdv="qdn")
         for a in anc:
             J = self.owned(I, a, lo, count)
             if J is not None:
@@ -708,8 +715,7 @@ class _Gen:
             self.act_canon(I8, c)
             self.read_root(I8, "input")
             if self.down == "leaves":
-                self.read_real(I8, [b for a in self.ancestors(g) for b in self.plan.segments[a]], "input",
-                               qv="qn", qdv="qdn")  # fmt: skip
+                self.read_real(I8, self.bodies(self.ancestors(g)), "input", qv="qn", qdv="qdn")
             self.read_canon(I8, c, "input", qv="qn", qdv="qdn")
             self.frames(I8, key, c, g, "t", lo=lo, count=count)
 
@@ -756,16 +762,12 @@ class _Gen:
             emit_body_accel(m, e, I4, 0, S0)
         e(f"{I4}{self.row('RV', 'acc', 0, 't')} = acc_0")
         outs_q, outs_qd = emit_free_root_update(m, e, I4) if m.floating else emit_body_update(m, e, I4, 0)
-        e(f"{I4}if s < num_substeps - 1:")
-        for i, x in enumerate(outs_q):
-            e(f"{I4}{I4}q_buf[so, w * NQ + {i}] = {x}")
-        for i, x in enumerate(outs_qd):
-            e(f"{I4}{I4}qd_buf[so, w * ND + {i}] = {x}")
-        e(f"{I4}else:")
-        for i, x in enumerate(outs_q):
-            e(f"{I4}{I4}q_out[w * NQ + {i}] = {x}")
-        for i, x in enumerate(outs_qd):
-            e(f"{I4}{I4}qd_out[w * ND + {i}] = {x}")
+        for k, dest in enumerate(("buf", "out")):
+            e(f"{I4}if s < num_substeps - 1:" if k == 0 else f"{I4}else:")
+            for i, x in enumerate(outs_q):
+                e(f"{I4}{I4}{self._target('q', dest, i)} = {x}")
+            for i, x in enumerate(outs_qd):
+                e(f"{I4}{I4}{self._target('qd', dest, i)} = {x}")
 
     def down_kernel(self, launch: int) -> None:
         """Substep ``s`` of the segments of down launch ``launch`` (set ``t``), then their rows of
@@ -782,7 +784,7 @@ class _Gen:
             seg = plan.segments[g]
             P = m.parent[seg[0]]
             anc = self.ancestors(g) if self.down == "leaves" else []
-            above = [b for a in anc for b in plan.segments[a]]
+            above = self.bodies(anc)
             e(f"{I4}{self.branch(lo, count)}")
             for a in self.foreign(g, lo, count):
                 self.owned_block(I8, a, lo, count, first=False)
@@ -833,8 +835,10 @@ class LevelKernels:
     """Per down launch, its code paths as ``(first thread, thread count)``: one per shape group."""
     launches: list[list[int]]
     """Per down launch, its threads' segments (a launch per level, or the leaf segments)."""
-    down: str
-    """``"levels"`` or ``"leaves"``: the down launches generated (``"levels"`` for a robot of one level)."""
+    first_kernels: list[str]
+    """Per down launch, the name of its kernel of substep 0's kinematics."""
+    down_kernels: list[str]
+    """Per down launch, the name of its down kernel."""
     owners: dict[int, int]
     """With one leaf launch: per inner segment, the thread (of the launch) that owns it."""
 
@@ -882,7 +886,8 @@ def generate_level_kernels_source(
     emit_contact_wrench_kernel(m, e)
     groups = [[(lo, count) for lo, count, _, _ in level] for level in gen.groups]
     return LevelKernels("\n".join(gen.lines) + "\n", gen.plan, gen.slots.counts(), [t.arrays() for t in gen.tables],
-                        groups, gen.launches, gen.down, dict(gen.owner))
+                        groups, gen.launches, [gen.kernel_name("first", k) for k in range(len(gen.launches))],
+                        [gen.kernel_name("down", k) for k in range(len(gen.launches))], dict(gen.owner))
 
 
 class FusedLevelSim(ArticulationSolver):
@@ -903,9 +908,10 @@ class FusedLevelSim(ArticulationSolver):
             a literal (a kernel's code is then as large as its level's share of the fused kernel).
         down: ``"levels"`` (the default): a down launch per segment level; ``"leaves"``: one down
             launch per substep, a thread per leaf segment that first runs the down pass and the
-            kinematics of the segments above its own (a Humanoid's leg thread its abdomen's; the
-            first such thread also their inertias, contacts and rows for the root launch), so a
-            substep is two launches for any tree, and a leaf segment under the root (an arm) no
+            kinematics of the segments above its own (a Humanoid's leg thread its abdomen's; one
+            owner thread per such segment, chosen on a count of body steps, also its inertias,
+            contacts, rows for the root launch and new coordinates), so a substep is two launches
+            for any tree, and a leaf segment under the root (an arm) no
             longer waits for a deeper level's parent (the abdomen). The same model; for robots of
             one level (the Ant) the same kernels.
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
@@ -939,10 +945,9 @@ class FusedLevelSim(ArticulationSolver):
         bd = None if dev.is_cpu else (block_dim or self.DEFAULT_BLOCK_DIM)
         self._module = kernel_module(self.source, cpu=dev.is_cpu, block_dim=bd)
         mod = self._module
-        names = [f"level_{k}" for k in range(1, len(self.launches) + 1)] if gen.down == "levels" else ["leaves"]
-        self._first = [getattr(mod, f"first_{n}_kernel") for n in names]
+        self._first = [getattr(mod, n) for n in gen.first_kernels]
         self._counts = [len(segs) for segs in self.launches]  # threads per world of each down launch
-        self._down = [getattr(mod, f"down_{n}_kernel") for n in names]
+        self._down = [getattr(mod, n) for n in gen.down_kernels]
         self._root = mod.root_kernel
         self._sets: tuple[wp.array, ...] | None = None
 
