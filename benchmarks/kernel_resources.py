@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=["ant", "humanoid"])
     p.add_argument("--arch", type=int, default=90)
-    p.add_argument("--fast-math", action="store_true", help="the --use_fast_math build (solver_options)")
+    p.add_argument("--fast-math", action="store_true", help="the --use_fast_math build (solver_options; fused, fused_levels)")
     p.add_argument("--solver", choices=["fused", "table", "levels", "fused_levels"], default="fused",
                    help="fused, fused_levels: the env's generated module; table, levels: the table-driven or "
                         "level-parallel module (one for every env; levels at its default 8 threads per block)")
@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
             env = make_env(name, num_envs=1, seed=0, solver="fused_levels",
                            solver_options={"shared_code": not args.no_shared_code, "down": args.down})
-            module = kernel_module(env.sim.source, cpu=False, block_dim=FusedLevelSim.DEFAULT_BLOCK_DIM)
+            module = kernel_module(env.sim.source, cpu=False, block_dim=FusedLevelSim.DEFAULT_BLOCK_DIM,
+                                   fast_math=args.fast_math)
         else:
             env = make_env(name, num_envs=1, seed=0, solver="fused")
             module = kernel_module(env.sim.source, cpu=False, fast_math=args.fast_math)

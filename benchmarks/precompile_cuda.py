@@ -8,6 +8,7 @@ with ``--envs``, also the locomotion envs' own module (observation and start-sta
     python benchmarks/precompile_cuda.py --levels --envs --block-dims 32 64 0 --cache .warp-cache  # per block size
     python benchmarks/precompile_cuda.py --envs ant humanoid --fused-levels --no-fused --cache .warp-cache
     python benchmarks/precompile_cuda.py --envs humanoid --fused-levels --down levels leaves --per-segment --no-fused
+    python benchmarks/precompile_cuda.py --envs humanoid --fused-levels --no-fused --down levels leaves --fast-math on
 
 On a GPU machine, ``export WARP_CACHE_PATH=$PWD/.warp-cache`` then finds the generated modules
 compiled (an sm_90 cubin each) instead of spending minutes in NVRTC on the first step. The module
@@ -48,7 +49,7 @@ def main(argv: list[str] | None = None) -> None:
                         "level solvers; a module per size)")
     p.add_argument("--fast-math", choices=["off", "on", "both"], default="off",
                    help="compile the default build, the --use_fast_math build "
-                        "(solver_options={'fast_math': True}), or both")
+                        "(solver_options={'fast_math': True}), or both (fused and --fused-levels modules)")
     args = p.parse_args(argv)
     os.environ["WARP_CACHE_PATH"] = os.path.abspath(args.cache)  # read when Warp initialises, below
     import warp as wp
@@ -77,6 +78,7 @@ def main(argv: list[str] | None = None) -> None:
 
         compile_module(locomotion)
 
+    fast = {"off": [False], "on": [True], "both": [False, True]}[args.fast_math]
     if args.fused_levels:  # a module per robot (and block size), like the fused kernels
         from torchrl_shac.envs.fused_levels import FusedLevelSim
 
@@ -84,14 +86,14 @@ def main(argv: list[str] | None = None) -> None:
         for (name, shared), down in itertools.product(layouts, args.down):
             env = make_env(name, num_envs=1, seed=0, solver="fused_levels",
                            solver_options={"shared_code": shared, "down": down})
-            for block_dim in args.block_dims:
+            for block_dim, fast_math in itertools.product(args.block_dims, fast):
                 bd = block_dim or FusedLevelSim.DEFAULT_BLOCK_DIM
-                compile_module(kernel_module(env.sim.source, cpu=False, block_dim=bd), env=name, solver="fused_levels",
-                               shared_code=shared, down=down, block_dim=bd)
+                compile_module(kernel_module(env.sim.source, cpu=False, block_dim=bd, fast_math=fast_math),
+                               env=name, solver="fused_levels", shared_code=shared, down=down, block_dim=bd,
+                               fast_math=fast_math)
 
     for name in [] if args.no_fused else args.envs:
         env = make_env(name, num_envs=1, seed=0, solver="fused")
-        fast = {"off": [False], "on": [True], "both": [False, True]}[args.fast_math]
         for block_dim in args.block_dims:
             for fast_math in fast:
                 # the source the env built, compiled for CUDA

@@ -115,6 +115,15 @@ def test_block_dim_is_checked():
         make_test_env("ant", num_envs=1, solver="fused_levels", solver_options={"block_dim": 0})
 
 
+def test_fast_math_is_checked_and_leaves_the_cpu_build_alone():
+    # NVRTC's --use_fast_math is a CUDA build option: on the CPU the same module as without it
+    with pytest.raises(ValueError, match="fast_math must be True or False"):
+        make_test_env("ant", num_envs=1, solver="fused_levels", solver_options={"fast_math": 1})
+    fm, default = (make_test_env("ant", num_envs=1, solver="fused_levels", solver_options={"fast_math": f})
+                   for f in (True, False))  # fmt: skip
+    assert fm.sim.fast_math and not default.sim.fast_math and fm.sim._module is default.sim._module
+
+
 def test_shac_trainer_runs_on_it(tmp_path):
     """``env_kwargs={"solver": "fused_levels"}``: the SHAC trainer's windows and evaluations run on it."""
     from torchrl_shac.trainers import SHACConfig, SHACTrainer

@@ -43,12 +43,15 @@ def test_cuda_matches_cpu_forward_and_gradient(name, solver):
     torch.testing.assert_close(g_gpu, g_cpu, rtol=2e-2, atol=1e-3 * g_cpu.abs().max().item() + 1e-5)
 
 
-def _variant_and_default(name, **solver_options):
-    """``_reward_and_action_gradient`` of a fused-kernel build with ``solver_options`` and of the
-    default build, from the same start: ``(reward, gradient, default reward, default gradient)``."""
+def _variant_and_default(name, solver="fused", base=None, **solver_options):
+    """``_reward_and_action_gradient`` of a ``solver`` build with ``base`` and ``solver_options``
+    and of the build with ``base`` alone, from the same start: ``(reward, gradient, default reward,
+    default gradient)``."""
+    base = base or {}
     start = make_env(name, num_envs=4, device="cpu", seed=0).reset()
-    env_variant = make_env(name, num_envs=4, device="cuda:0", seed=0, solver_options=solver_options)
-    env_default = make_env(name, num_envs=4, device="cuda:0", seed=0)
+    env_variant = make_env(name, num_envs=4, device="cuda:0", seed=0, solver=solver,
+                           solver_options={**base, **solver_options})
+    env_default = make_env(name, num_envs=4, device="cuda:0", seed=0, solver=solver, solver_options=base)
     assert env_variant.sim._module is not env_default.sim._module  # a module of its own
     return *_reward_and_action_gradient(env_variant, start), *_reward_and_action_gradient(env_default, start)
 
@@ -58,6 +61,15 @@ def test_fast_math_kernel_matches_the_default_kernel(name):
     # solver_options={"fast_math": True}: approximate division, sqrt and transcendentals in the fused
     # kernel; over a few steps the reward and its gradient stay within float32 approximation error
     r_fm, g_fm, r, g = _variant_and_default(name, fast_math=True)
+    torch.testing.assert_close(r_fm, r, rtol=1e-3, atol=1e-3)
+    torch.testing.assert_close(g_fm, g, rtol=2e-2, atol=1e-3 * g.abs().max().item() + 1e-5)
+
+
+@pytest.mark.parametrize("down", ["levels", "leaves"])
+def test_fused_levels_fast_math_matches_the_default_build(down):
+    # the generated level kernels with --use_fast_math, the Humanoid (whose epoch it is meant to
+    # shorten): the same tolerance as the fused kernel's fast-math build
+    r_fm, g_fm, r, g = _variant_and_default("humanoid", "fused_levels", {"down": down}, fast_math=True)
     torch.testing.assert_close(r_fm, r, rtol=1e-3, atol=1e-3)
     torch.testing.assert_close(g_fm, g, rtol=2e-2, atol=1e-3 * g.abs().max().item() + 1e-5)
 

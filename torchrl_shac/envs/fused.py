@@ -441,6 +441,12 @@ def kernel_module(source: str, *, cpu: bool, block_dim: int | None = None, fast_
     return _load_generated(source, tag, options)
 
 
+def check_fast_math(fast_math: bool) -> None:
+    """The ``fast_math`` option of the generated solvers (fused, fused_levels): ``True`` or ``False``."""
+    if not isinstance(fast_math, bool):
+        raise ValueError(f"fast_math must be True or False, got {fast_math!r}.")
+
+
 def check_block_dim(block_dim: int | None) -> None:
     """The ``block_dim`` option of the one-thread-per-world solvers (fused, table): ``None`` or
     an int in ``[1, 1024]``."""
@@ -514,8 +520,7 @@ class FusedArticulatedSim(ArticulationSolver):
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, fast_math: bool = False,
                  **kwargs) -> None:
         check_block_dim(block_dim)
-        if not isinstance(fast_math, bool):
-            raise ValueError(f"fast_math must be True or False, got {fast_math!r}.")
+        check_fast_math(fast_math)
         super().__init__(template, **kwargs)
         self.block_dim = block_dim
         self.fast_math = fast_math

@@ -95,7 +95,13 @@ from torchrl_shac.envs.codegen import (
     lit_vec3,
     snap,
 )
-from torchrl_shac.envs.fused import check_block_dim, generated_contact_wrenches, kernel_module, substep_buffers
+from torchrl_shac.envs.fused import (
+    check_block_dim,
+    check_fast_math,
+    generated_contact_wrenches,
+    kernel_module,
+    substep_buffers,
+)
 from torchrl_shac.envs.levels import row_sets
 from torchrl_shac.envs.table import typed_arrays
 
@@ -914,19 +920,23 @@ class FusedLevelSim(ArticulationSolver):
             for any tree, and a leaf segment under the root (an arm) no
             longer waits for a deeper level's parent (the abdomen). The same model; for robots of
             one level (the Ant) the same kernels.
+        fast_math: compile the CUDA kernels with NVRTC's ``--use_fast_math``, as
+            :class:`~torchrl_shac.envs.fused.FusedArticulatedSim`'s option (approximate division,
+            square root and transcendentals, flush-to-zero; ignored on the CPU). Off by default.
         **kwargs: :class:`~torchrl_shac.envs.articulation.ArticulationSolver`'s.
     """
 
-    options: tuple[str, ...] = ("block_dim", "shared_code", "down")
+    options: tuple[str, ...] = ("block_dim", "shared_code", "down", "fast_math")
     DOWN = ("levels", "leaves")
     name = "fused_levels"
     DEFAULT_BLOCK_DIM = 8
 
     def __init__(self, template: newton.ModelBuilder, *, block_dim: int | None = None, shared_code: bool = True,
-                 down: str = "levels", **kwargs) -> None:
+                 down: str = "levels", fast_math: bool = False, **kwargs) -> None:
         check_block_dim(block_dim)
         if not isinstance(shared_code, bool):
             raise TypeError(f"shared_code must be True or False, got {shared_code!r}.")
+        check_fast_math(fast_math)
         if down not in self.DOWN:
             raise ValueError(f"down must be one of {self.DOWN}, got {down!r}: 'levels' for a down launch per "
                              f"segment level, 'leaves' for one down launch per substep.")
@@ -934,6 +944,7 @@ class FusedLevelSim(ArticulationSolver):
         self.block_dim = block_dim
         self.shared_code = shared_code
         self.down = down
+        self.fast_math = fast_math
         gen = generate_level_kernels_source(template, gear=kwargs["gear"], act_offset=self.act_offset,
                                             implicit=self.implicit_contact, shared_code=shared_code, down=down)
         self.source, self.plan, self.slot_counts, self.groups = gen.source, gen.plan, gen.slot_counts, gen.groups
@@ -943,7 +954,7 @@ class FusedLevelSim(ArticulationSolver):
         self._tables = [(wp.array(cf, dtype=wp.float32, device=dev), wp.array(ci, dtype=wp.int32, device=dev))
                         for cf, ci in tables]  # fmt: skip
         bd = None if dev.is_cpu else (block_dim or self.DEFAULT_BLOCK_DIM)
-        self._module = kernel_module(self.source, cpu=dev.is_cpu, block_dim=bd)
+        self._module = kernel_module(self.source, cpu=dev.is_cpu, block_dim=bd, fast_math=fast_math)
         mod = self._module
         self._first = [getattr(mod, n) for n in gen.first_kernels]
         self._counts = [len(segs) for segs in self.launches]  # threads per world of each down launch
