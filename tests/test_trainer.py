@@ -11,7 +11,7 @@ import pytest
 import torch
 from subprocesses import run_ok
 
-from torchrl_shac.trainers import SHACConfig, SHACTrainer, config_from_args
+from torchrl_shac.trainers import GRAPH_WINDOW_SOLVERS, SHACConfig, SHACTrainer, config_from_args
 from torchrl_shac.trainers.shac import OBS_NORM_KEY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -582,7 +582,7 @@ def test_bptt_example_takes_the_horizon_of_the_env_on_the_command_line():
     assert mod.episode_horizon(["--env-kwargs", '{"episode_length": 0}']) == {}, "reported as episode_length"
 
 
-def test_a_graph_window_picks_the_generated_level_kernels_for_ant_and_humanoid():
+def test_a_graph_window_picks_the_generated_level_kernels_for_ant_and_humanoid(monkeypatch):
     """On CUDA with the window replayed from a graph, the trainer asks for ``GRAPH_WINDOW_SOLVERS``'
     solver unless ``env_kwargs`` names one; eagerly (CPU, no window graph, torchrun) it asks for none."""
     from types import SimpleNamespace
@@ -601,3 +601,10 @@ def test_a_graph_window_picks_the_generated_level_kernels_for_ant_and_humanoid()
     assert env_kwargs("ant", device="cpu") == {}
     assert env_kwargs("ant", world_size=2) == {}
     assert env_kwargs("cartpole_swingup") == {}
+    # an entry's solver options come under the user's own
+    monkeypatch.setitem(GRAPH_WINDOW_SOLVERS, "humanoid", {"solver": "fused_levels",
+                                                         "solver_options": {"down": "leaves", "fast_math": True}})
+    assert env_kwargs("humanoid") == {"solver": "fused_levels", "solver_options": {"down": "leaves",
+                                                                                    "fast_math": True}}
+    assert env_kwargs("humanoid", env_kwargs={"solver_options": {"fast_math": False, "block_dim": 16}}) == {
+        "solver": "fused_levels", "solver_options": {"down": "leaves", "fast_math": False, "block_dim": 16}}

@@ -231,7 +231,12 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
 #: level solver at 67 launches per Ant control step was 6.4x slower than the fused one there,
 #: session 19; the generated level kernels, at 33, are not timed eagerly), so the envs' own
 #: default (PPO, evaluation sweeps, a user's own loop) stays fused.
-GRAPH_WINDOW_SOLVERS: dict[str, str] = {"ant": "fused_levels", "humanoid": "fused_levels"}
+#: Each entry is the env keyword arguments it adds: ``solver`` and, where a layout or build of it
+#: measured faster, ``solver_options`` (merged under the user's own ``solver_options``).
+GRAPH_WINDOW_SOLVERS: dict[str, dict[str, Any]] = {
+    "ant": {"solver": "fused_levels"},
+    "humanoid": {"solver": "fused_levels"},
+}
 
 
 def _parse_value(text: str, default: Any) -> Any:

@@ -415,11 +415,15 @@ class SHACTrainer(TrainingLoop):
 
     def _env_kwargs(self) -> dict[str, Any]:
         """``config.env_kwargs``, plus the env's :data:`~torchrl_shac.trainers.config.GRAPH_WINDOW_SOLVERS`
-        entry as ``solver`` when none is named and the window will be replayed from a CUDA graph."""
+        entry when no ``solver`` is named and the window will be replayed from a CUDA graph (its
+        ``solver_options`` under the user's own)."""
         cfg = self.config
         kwargs = dict(cfg.env_kwargs)
         if "solver" not in kwargs and self._replays_window() and cfg.env in GRAPH_WINDOW_SOLVERS:
-            kwargs["solver"] = GRAPH_WINDOW_SOLVERS[cfg.env]
+            entry = GRAPH_WINDOW_SOLVERS[cfg.env]
+            kwargs["solver"] = entry["solver"]
+            if "solver_options" in entry:
+                kwargs["solver_options"] = {**entry["solver_options"], **kwargs.get("solver_options", {})}
         return kwargs
 
     def _summary_extra(self) -> dict[str, Any]:
