@@ -119,7 +119,7 @@ case "$what" in
                  # "ant humanoid"; 40 Ant epochs, 12 Humanoid), LIMIT (default 150) s per run; first its GPU tests
                  # (TESTS=0: not). ~3-4 min per robot. LEAVES=1 adds one down launch per substep
                  # (solver_options down="leaves"), LEVELS=0 drops the level solver, BASE=0 down="levels",
-                 # FAST_MATH=1 adds both layouts built with --use_fast_math
+                 # FAST_MATH=1 adds both layouts built with --use_fast_math (FAST_MATH=leaves: down="leaves")
     [ "${TESTS:-1}" = 0 ] || timeout 240 python -m pytest -q -m gpu tests/test_gpu.py -k fused_levels \
       -p no:cacheprovider -rf 2>&1 | tail -5
     for E in ${ENVS:-ant humanoid}; do
@@ -129,10 +129,10 @@ case "$what" in
       [ "${BASE:-1}" = 1 ] && VS+=('fused_levels|{"solver": "fused_levels"}')  # BASE=0: not down="levels"
       [ "${LEVELS:-1}" = 1 ] && VS+=('levels|{"solver": "levels"}')  # LEVELS=0: not the level solver
       [ "${LEAVES:-0}" = 1 ] && VS+=('fused_levels_leaves|{"solver": "fused_levels", "solver_options": {"down": "leaves"}}')
-      if [ "${FAST_MATH:-0}" = 1 ]; then  # FAST_MATH=1: both layouts built with --use_fast_math as well
-        VS+=('fused_levels_fm|{"solver": "fused_levels", "solver_options": {"fast_math": true}}')
-        VS+=('fused_levels_leaves_fm|{"solver": "fused_levels", "solver_options": {"down": "leaves", "fast_math": true}}')
-      fi
+      # FAST_MATH=1: both layouts built with --use_fast_math as well; FAST_MATH=leaves: down="leaves" only
+      [ "${FAST_MATH:-0}" = 1 ] && VS+=('fused_levels_fm|{"solver": "fused_levels", "solver_options": {"fast_math": true}}')
+      case "${FAST_MATH:-0}" in 1|leaves)
+        VS+=('fused_levels_leaves_fm|{"solver": "fused_levels", "solver_options": {"down": "leaves", "fast_math": true}}') ;; esac
       case " ${PER_SEGMENT:-ant} " in *" $E "*)
         VS+=('fused_levels_per_segment|{"solver": "fused_levels", "solver_options": {"shared_code": false}}') ;; esac
       for V in "${VS[@]}"; do
