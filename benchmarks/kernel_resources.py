@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=["ant", "humanoid"])
     p.add_argument("--arch", type=int, default=90)
-    p.add_argument("--fast-math", action="store_true", help="the --use_fast_math build (solver_options; fused, fused_levels)")
+    p.add_argument("--fast-math", action="store_true",
+                   help="the --use_fast_math build (solver_options; fused, fused_levels)")
     p.add_argument("--solver", choices=["fused", "table", "levels", "fused_levels"], default="fused",
                    help="fused, fused_levels: the env's generated module; table, levels: the table-driven or "
                         "level-parallel module (one for every env; levels at its default 8 threads per block)")
